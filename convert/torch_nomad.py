@@ -1,0 +1,218 @@
+"""PyTorch NoMaD checkpoints <-> Flax parameters. The only module of the project that imports torch.
+
+`load_state_dict(path)` reads a `.pth` safely (`weights_only=True`: a checkpoint is untrusted input),
+`state_dict_to_params` converts strictly: every key consumed or knowingly dropped (`sa_layer.*`, both `_fc`
+heads), every shape checked against `NoMaD.init`, `pos_enc` checked against its sinusoid table.
+`params_to_state_dict` goes back to a state_dict that the public code loads with `strict=True`.
+"""
+
+from __future__ import annotations
+
+import collections
+import pickletools
+import zipfile
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from convert.layout import POS_ENC_KEY, Entry, to_flax, to_torch, torch_layout
+from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.nomad import init_params
+from dcling_jax.nn.transformer import sinusoid_table
+
+POS_ENC_ATOL = 1e-6
+MAX_LISTED = 8
+
+
+class ConversionError(ValueError):
+    """A checkpoint that cannot be converted; the message names the file and what is wrong with it."""
+
+
+def _listing(items: list[str]) -> str:
+    shown = ", ".join(items[:MAX_LISTED])
+    return shown + (f" and {len(items) - MAX_LISTED} more" if len(items) > MAX_LISTED else "")
+
+
+def _pickle_globals(path: Path) -> tuple[set[str], set[str]]:
+    """Classes referenced and strings used by the pickle inside a torch zip file, read without unpickling."""
+    globals_, strings = set(), set()
+    with zipfile.ZipFile(path) as zf:
+        name = next(n for n in zf.namelist() if n.endswith("data.pkl"))
+        data = zf.read(name)
+    last_strings: list[str] = []
+    for op, arg, _ in pickletools.genops(data):
+        if op.name == "GLOBAL":
+            globals_.add(str(arg).replace(" ", "."))
+        elif isinstance(arg, str):
+            strings.add(arg)
+            last_strings = (last_strings + [arg])[-2:]
+        elif op.name == "STACK_GLOBAL" and len(last_strings) == 2:
+            globals_.add(".".join(last_strings))
+    return globals_, strings
+
+
+def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a NoMaD `.pth` (a plain state_dict) into float32 numpy arrays, with clear errors."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConversionError(f"{path}: no such file")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for damaged or unsafe files
+        raise ConversionError(_describe_load_failure(path, err)) from err
+    if isinstance(obj, dict) and "model" in obj and not all(hasattr(v, "shape") for v in obj.values()):
+        raise ConversionError(_vint_message(path))
+    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        kind = type(obj).__name__
+        raise ConversionError(
+            f"{path}: expected a state_dict (a dict of tensors, as the public nomad.pth is), got a {kind}"
+            + (" with non-tensor values" if isinstance(obj, dict) else "")
+            + ". Pass the model's state_dict file."
+        )
+    state = {k: v.detach().to("cpu").float().numpy() for k, v in obj.items()}
+    if state and all(k.startswith("module.") for k in state):
+        state = {k[len("module."):]: v for k, v in state.items()}
+    return state
+
+
+def _vint_message(path: Path) -> str:
+    return (
+        f"{path}: this looks like a ViNT/GNM-style checkpoint (a dict whose 'model' entry is a pickled module), "
+        "not a NoMaD state_dict. Loading it would execute code from the file, so it is refused. NoMaD's released "
+        "nomad.pth is a plain state_dict; if this is your own training output, save `model.state_dict()` instead."
+    )
+
+
+def _describe_load_failure(path: Path, err: Exception) -> str:
+    if not zipfile.is_zipfile(path):
+        return (
+            f"{path}: not a readable PyTorch checkpoint ({type(err).__name__}: {err}). The file may be truncated "
+            "or not a torch file; download or copy it again."
+        )
+    try:
+        globals_, strings = _pickle_globals(path)
+    except (zipfile.BadZipFile, StopIteration, ValueError, EOFError) as inner:
+        return f"{path}: damaged PyTorch checkpoint ({type(inner).__name__}: {inner}); copy it again."
+    if "model" in strings and any(not g.startswith(("torch.", "collections.")) for g in globals_):
+        return _vint_message(path)
+    classes = sorted(g for g in globals_ if not g.startswith(("torch._utils", "collections.OrderedDict")))
+    return (
+        f"{path}: refused to load with weights_only=True: the pickle references {_listing(classes) or 'objects'} "
+        f"({type(err).__name__}). A NoMaD checkpoint is a plain dict of tensors; a file that needs arbitrary "
+        "classes could run code when loaded."
+    )
+
+
+def _expected_shapes(config: NomadConfig) -> dict[tuple[str, ...], tuple[int, ...]]:
+    shapes = jax.eval_shape(lambda: init_params(config, jax.random.key(0)))
+    flat = jax.tree_util.tree_flatten_with_path(shapes)[0]
+    return {tuple(k.key for k in path): tuple(leaf.shape) for path, leaf in flat}
+
+
+def _unflatten(flat: dict[tuple[str, ...], np.ndarray]) -> dict:
+    tree: dict = {}
+    for path, value in flat.items():
+        node = tree
+        for p in path[:-1]:
+            node = node.setdefault(p, {})
+        node[path[-1]] = value
+    return tree
+
+
+def state_dict_to_params(
+    state: dict[str, np.ndarray], config: NomadConfig = NomadConfig(), source: str = "state_dict"
+) -> tuple[dict, dict]:
+    """Convert strictly -> (Flax params, report). The report lists the dropped keys by group."""
+    layout = {e.key: e for e in torch_layout(config)}
+    missing = [k for k in layout if k not in state]
+    unexpected = [k for k in state if k not in layout]
+    wrong = [
+        f"{k} {tuple(state[k].shape)} (expected {layout[k].shape})"
+        for k in layout
+        if k in state and tuple(state[k].shape) != layout[k].shape
+    ]
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} missing key(s): {_listing(missing)}")
+    if unexpected:
+        problems.append(f"{len(unexpected)} unexpected key(s): {_listing(unexpected)}")
+    if wrong:
+        problems.append(f"{len(wrong)} wrong shape(s): {_listing(wrong)}")
+    if problems:
+        raise ConversionError(
+            f"{source}: does not match the NoMaD architecture "
+            f"(encoding_size {config.encoding_size}, context_size {config.context_size}, "
+            f"down_dims {list(config.down_dims)}): " + "; ".join(problems) + ". "
+            "Check that the file is a NoMaD checkpoint and that the model config matches the one it was trained with."
+        )
+    pos_enc = np.asarray(sinusoid_table(config.num_obs_frames + 1, config.encoding_size))
+    err = float(np.max(np.abs(state[POS_ENC_KEY] - pos_enc)))
+    if err > POS_ENC_ATOL:
+        raise ConversionError(
+            f"{source}: {POS_ENC_KEY} differs from the sinusoid table by {err:.3g} (> {POS_ENC_ATOL}); "
+            "the positional encoding is a constant of the architecture, so the file is damaged or not NoMaD."
+        )
+    flat: dict[tuple[str, ...], np.ndarray] = {}
+    for e in layout.values():
+        if e.kind == "param":
+            for path, value in to_flax(e.key, state[e.key], config.mha_num_attention_heads):
+                flat[path] = np.ascontiguousarray(value, dtype=np.float32)
+    expected = _expected_shapes(config)
+    mismatched = [f"{'/'.join(p)} {flat[p].shape} vs {s}" for p, s in expected.items() if p not in flat or flat[p].shape != s]
+    if mismatched or len(flat) != len(expected):
+        raise ConversionError(f"{source}: converted parameters do not match NoMaD.init: {_listing(mismatched)}")
+    dropped = collections.defaultdict(list)
+    for e in layout.values():
+        if e.kind == "unused":
+            dropped[e.key.split(".")[1] if "sa_layer" in e.key else e.key.rsplit(".", 1)[0]].append(e.key)
+        elif e.kind == "buffer":
+            dropped["checked buffer"].append(e.key)
+    report = {"dropped": {k: len(v) for k, v in dropped.items()}, "pos_enc_max_error": err}
+    return _unflatten(flat), report
+
+
+def params_to_state_dict(params: dict, config: NomadConfig = NomadConfig()) -> "collections.OrderedDict":
+    """Flax params -> an OrderedDict of torch tensors in the reference's key order, loadable with strict=True.
+
+    Entries the forward pass never uses get well-defined values: `sa_layer.*` a copy of transformer layer 0
+    (what torch's deep copy of the template holds at construction), the `_fc` heads zeros, and `pos_enc` the
+    sinusoid table.
+    """
+    import torch
+
+    heads = config.mha_num_attention_heads
+    out = collections.OrderedDict()
+    for e in torch_layout(config):
+        if e.kind == "buffer":
+            value = _torch_pos_enc(config.num_obs_frames + 1, config.encoding_size)
+        elif "sa_layer." in e.key:
+            value = to_torch(e.key.replace("sa_layer.", "sa_encoder.layers.0."), params, heads)
+        elif e.kind == "unused":
+            value = np.zeros(e.shape, np.float32)
+        else:
+            value = to_torch(e.key, params, heads)
+        _check_shape(e, value)
+        out[e.key] = torch.from_numpy(np.ascontiguousarray(value, dtype=np.float32))
+    return out
+
+
+def _torch_pos_enc(length: int, dim: int) -> np.ndarray:
+    """The positional-encoding buffer exactly as the reference constructs it (torch float32 arithmetic)."""
+    import math
+
+    import torch
+
+    position = torch.arange(0, length, dtype=torch.float).unsqueeze(1)
+    div_term = torch.exp(torch.arange(0, dim, 2).float() * (-math.log(10000.0) / dim))
+    table = torch.zeros(length, dim)
+    table[:, 0::2] = torch.sin(position * div_term)
+    table[:, 1::2] = torch.cos(position * div_term)
+    return table.unsqueeze(0).numpy()
+
+
+def _check_shape(entry: Entry, value: np.ndarray) -> None:
+    if tuple(value.shape) != entry.shape:
+        raise ConversionError(f"parameter for {entry.key} has shape {value.shape}, expected {entry.shape}")

@@ -1,0 +1,1 @@
+"""dcling_jax.evaluation"""

@@ -1,0 +1,45 @@
+"""The architecture of a NoMaD-family model, with the key names of the public `nomad.yaml`."""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class NomadConfig:
+    """NoMaD's architecture. The defaults are the public model (`train/config/nomad.yaml`).
+
+    `width_mult` / `depth_mult` scale the EfficientNet encoders (1.0 / 1.0 = B0, the public model; smaller
+    values give the reduced encoders used for CPU experiments). `image_size` is (width, height) as in
+    nomad.yaml.
+    """
+
+    encoding_size: int = 256
+    context_size: int = 3
+    width_mult: float = 1.0
+    depth_mult: float = 1.0
+    mha_num_attention_heads: int = 4
+    mha_num_attention_layers: int = 4
+    mha_ff_dim_factor: int = 4
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    diffusion_step_embed_dim: int = 256
+    len_traj_pred: int = 8
+    num_diffusion_iters: int = 10
+    image_size: tuple[int, int] = (96, 96)
+
+    @property
+    def num_obs_frames(self) -> int:
+        """Observation frames per sample: the context plus the current frame."""
+        return self.context_size + 1
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "NomadConfig":
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - fields)
+        if unknown:
+            raise ValueError(f"unknown model config keys {unknown}; valid keys are {sorted(fields)}")
+        tuples = {k: tuple(v) for k, v in values.items() if k in ("down_dims", "image_size")}
+        return cls(**{**values, **tuples})

@@ -1,0 +1,1 @@
+"""Building blocks with no navigation knowledge: EfficientNet, transformer encoder, 1-D U-Net, convolution kernels."""

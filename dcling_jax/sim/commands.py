@@ -1,0 +1,58 @@
+"""`dcling sim generate` (demonstration datasets) and `dcling sim eval` (closed-loop scenarios)."""
+
+from __future__ import annotations
+
+import argparse
+
+from dcling_jax.sim.scenes import DOMAINS, SCENARIOS
+
+SCENARIO_CHOICES = tuple(SCENARIOS)
+
+
+def add_commands(subparsers) -> None:
+    sim = subparsers.add_parser("sim", help="MuJoCo simulator: generate RGB-D datasets, run closed-loop scenarios")
+    sub = sim.add_subparsers(dest="sim_command", required=True)
+
+    gen = sub.add_parser("generate", help="record expert demonstrations with depth into the dataset format")
+    gen.add_argument("--domain", required=True, choices=DOMAINS)
+    gen.add_argument("--trajectories", type=int, required=True, help="number of trajectories")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--out", required=True, help="output folder (dataset, splits/, data_config.yaml)")
+    gen.add_argument("--image-size", type=int, nargs=2, default=(160, 120), metavar=("W", "H"))
+    gen.add_argument("--train-fraction", type=float, default=0.8)
+    gen.set_defaults(func=_generate)
+
+    ev = sub.add_parser("eval", help="run a policy checkpoint in one of the paper's scenarios")
+    ev.add_argument("--checkpoint", required=True, help="checkpoint folder of a trained or converted model")
+    ev.add_argument("--scenario", required=True, choices=SCENARIO_CHOICES + ("all",))
+    ev.add_argument("--trials", type=int, default=5)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", required=True, help="folder for the summary JSON and the top-view plots")
+    ev.add_argument("--image-size", type=int, nargs=2, default=(160, 120), metavar=("W", "H"))
+    ev.add_argument("--max-steps", type=int, default=None, help="cap on policy steps per trial (short smoke runs)")
+    ev.set_defaults(func=_eval)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from dcling_jax.sim.generate import generate_dataset
+
+    if args.trajectories < 1:
+        raise SystemExit("--trajectories must be at least 1")
+    folder = generate_dataset(args.domain, args.trajectories, args.seed, args.out, tuple(args.image_size), args.train_fraction)
+    print(f"wrote {args.trajectories} trajectories to {folder}; splits and data_config.yaml in {args.out}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import json
+
+    from dcling_jax.navigation.topomap import NavigatorController
+    from dcling_jax.sim.episodes import evaluate_scenario
+
+    controller = NavigatorController.from_checkpoint(args.checkpoint)
+    names = SCENARIO_CHOICES if args.scenario == "all" else (args.scenario,)
+    for name in names:
+        summary = evaluate_scenario(name, controller, args.trials, args.seed, args.out, tuple(args.image_size), args.max_steps)
+        brief = {k: summary[k] for k in ("scenario", "success_rate", "interventions_per_trial", "collisions_per_trial", "path_length_m", "time_s")}
+        print(json.dumps(brief))
+    return 0

@@ -1,0 +1,194 @@
+"""Checkpoints of a training run: orbax `CheckpointManager`, one folder per optimiser step.
+
+Layout of `<directory>/<step>/`, each a separate orbax item:
+- `state`: the train-state pytree (trainable parameters, EMA, optimiser state, step, RNG key; whatever the
+  caller's state holds), exactly as passed.
+- `frozen`: the frozen parameter pytree. It is written into every checkpoint (a few tens of MB for the
+  full-size NoMaD) so that each checkpoint stands alone and `keep` can delete any of them.
+- `data`: the grain iterator state (one JSON file per process), when an iterator is given.
+- `metadata`: JSON with `method`, `config` (`TrainConfig.to_dict()`), `model` (the `NomadConfig`) and
+  `action_stats`, enough to build a policy from the checkpoint alone (see `checkpoint_metadata`).
+
+Saves are synchronous and atomic (orbax writes `<step>.orbax-checkpoint-tmp` and renames it when complete, so
+a crash during a save leaves the previous checkpoints untouched). The newest `keep` checkpoints are kept.
+
+Restoring tries the steps newest first. A checkpoint that fails to restore (a truncated or missing file) is
+reported with a warning naming the step and the error, and the next older one is tried; once an older one
+restores, the failed ones are moved to `<directory>/damaged/<step>` (so a resumed run can save those steps
+again; the files stay there for inspection).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import shutil
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from grain.checkpoint import CheckpointRestore, CheckpointSave
+
+from dcling_jax.training.config import TrainConfig
+
+log = logging.getLogger(__name__)
+
+DAMAGED_SUBDIR = "damaged"
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass
+class Restored:
+    """A restored checkpoint. `damaged`: (step, error) of newer checkpoints that failed, newest first."""
+
+    step: int
+    state: Any
+    frozen: Any
+    metadata: dict
+    damaged: list[tuple[int, str]]
+
+
+def checkpoint_metadata(config: TrainConfig, action_stats: Mapping[str, Any]) -> dict:
+    """The JSON stored beside the weights. `action_stats` maps names (e.g. "min", "max") to arrays or lists."""
+    return {
+        "format_version": FORMAT_VERSION,
+        "method": config.method,
+        "config": config.to_dict(),
+        "model": config.model.to_dict(),
+        "action_stats": {k: np.asarray(v).tolist() for k, v in action_stats.items()},
+    }
+
+
+class Checkpointer:
+    """Saves and restores the checkpoints of one run in `directory` (created if missing)."""
+
+    def __init__(self, directory: str | Path, save_every_steps: int, keep: int, metadata: Mapping[str, Any]):
+        if save_every_steps < 1 or keep < 1:
+            raise ValueError(f"save_every_steps ({save_every_steps}) and keep ({keep}) must be at least 1")
+        self.directory = Path(directory).absolute()
+        self.save_every_steps = save_every_steps
+        self.metadata = dict(metadata)
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, enable_async_checkpointing=False)
+        self._manager = ocp.CheckpointManager(self.directory, options=options)
+
+    @classmethod
+    def for_run(cls, directory: str | Path, config: TrainConfig, action_stats: Mapping[str, Any]) -> Checkpointer:
+        """The checkpointer a run with `config` uses, its intervals from `config.checkpoint`."""
+        return cls(
+            directory,
+            config.checkpoint.save_every_steps,
+            config.checkpoint.keep,
+            checkpoint_metadata(config, action_stats),
+        )
+
+    def steps(self) -> list[int]:
+        """Steps of the finished checkpoints on disk, oldest first."""
+        return sorted(self._manager.all_steps())
+
+    def save(self, step: int, state, frozen, data_iterator=None, *, force: bool = False) -> bool:
+        """Save if `step` is a multiple of `save_every_steps` (or `force`, for the end of a run).
+
+        Returns whether a checkpoint was written; a step that is already saved is not written again.
+        """
+        step = int(step)
+        if step in self._manager.all_steps() or not (force or step % self.save_every_steps == 0):
+            return False
+        items = {
+            "state": ocp.args.StandardSave(state),
+            "frozen": ocp.args.StandardSave(frozen),
+            "metadata": ocp.args.JsonSave(self.metadata),
+        }
+        if data_iterator is not None:
+            items["data"] = CheckpointSave(data_iterator)
+        return self._manager.save(step, args=ocp.args.Composite(**items), force=True)
+
+    def restore_latest(self, state=None, frozen=None, data_iterator=None) -> Restored | None:
+        """Restore the newest checkpoint that restores cleanly; None if the directory holds none.
+
+        `state` / `frozen`: pytrees whose structure, shapes, dtypes and shardings the restored arrays take (None:
+        plain nested dicts of arrays, as saved). `data_iterator`: a fresh grain iterator whose position is set
+        in place to the checkpoint's. Newer checkpoints that fail while an older one restores are damaged and
+        set aside. If every checkpoint fails, nothing is moved and the error is raised: that is more likely a
+        `state` that does not match what was saved (another config or model) than damage to all of them.
+        """
+        damaged = []
+        for step in sorted(self._manager.all_steps(), reverse=True):
+            try:
+                restored = self._restore(step, state, frozen, data_iterator)
+            except Exception as err:  # noqa: BLE001 - any failure to read a checkpoint is reported the same way
+                reason = _short_reason(err)
+                log.warning("checkpoint %s/%d cannot be restored (%s); trying an older one", self.directory, step, reason)
+                damaged.append((step, reason))
+                continue
+            self._set_aside(damaged)
+            return Restored(step, restored.state, restored.frozen, dict(restored.metadata), damaged)
+        if damaged:
+            failures = "; ".join(f"step {step}: {reason}" for step, reason in damaged)
+            raise RuntimeError(
+                f"no checkpoint in {self.directory} can be restored ({failures}). If they were written by a run with "
+                "another config or model, start in a fresh workdir"
+            )
+        return None
+
+    def _restore(self, step: int, state, frozen, data_iterator):
+        items = {
+            "state": ocp.args.StandardRestore(_abstract(state)),
+            "frozen": ocp.args.StandardRestore(_abstract(frozen)),
+            "metadata": ocp.args.JsonRestore(),
+        }
+        if data_iterator is not None:
+            items["data"] = CheckpointRestore(data_iterator)
+        return self._manager.restore(step, args=ocp.args.Composite(**items))
+
+    def _set_aside(self, damaged: list[tuple[int, str]]) -> None:
+        if not damaged:
+            return
+        if jax.process_index() == 0:
+            for step, _ in damaged:
+                target = self.directory / DAMAGED_SUBDIR / str(step)
+                if target.exists():
+                    shutil.rmtree(target)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.move(self.directory / str(step), target)
+                log.warning("moved damaged checkpoint %d to %s", step, target)
+        ocp.multihost.sync_global_processes("dcling_checkpoint_set_aside")
+        self._manager.reload()
+
+    def close(self) -> None:
+        self._manager.close()
+
+    def __enter__(self) -> Checkpointer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_metadata(directory: str | Path, step: int | None = None) -> dict:
+    """The JSON metadata of checkpoint `step` (default: the newest) in `directory`, without loading weights."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"checkpoint directory {directory} does not exist; check the path")
+    with ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(create=False)) as manager:
+        steps = sorted(manager.all_steps())
+        if not steps:
+            raise FileNotFoundError(f"no checkpoints in {directory}; train first or check the path")
+        step = steps[-1] if step is None else step
+        if step not in steps:
+            raise FileNotFoundError(f"no checkpoint for step {step} in {directory}; it holds steps {steps}")
+        return dict(manager.restore(step, args=ocp.args.Composite(metadata=ocp.args.JsonRestore())).metadata)
+
+
+def _short_reason(err: Exception, limit: int = 300) -> str:
+    """The first line of an error, without tensorstore's long spec dump."""
+    text = f"{type(err).__name__}: {err}".splitlines()[0].split(" [tensorstore_spec")[0]
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _abstract(tree):
+    if tree is None:
+        return None
+    return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)

@@ -1,0 +1,79 @@
+"""Shared fixtures: the reference vectors and a real torch file of the seed-0 reference weights.
+
+The seed-0 weights follow the public rule (tests/reference/README in spirit: `default_rng([seed, index])`
+per state_dict entry, scaled by role) and are written with `torch.save`, then converted through the same
+code path as `dcling convert`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REFERENCE = Path(__file__).parent / "reference"
+
+
+def reference_state_dict(seed: int = 0) -> dict[str, np.ndarray]:
+    """The synthetic reference weights, entry by entry in manifest order (the rule of the reference README)."""
+    manifest = json.loads((REFERENCE / "nomad_manifest.json").read_text())["entries"]
+    vectors = np.load(REFERENCE / "nomad_vectors_seed0.npz")
+    state = {}
+    for e in manifest:
+        shape = tuple(e["shape"])
+        if e["role"] == "buffer":
+            state[e["key"]] = vectors["dbg_pos_enc"].reshape(shape)
+            continue
+        z = np.random.default_rng([seed, e["index"]]).standard_normal(shape)
+        scale = {
+            "weight": lambda z: z / np.sqrt(int(np.prod(shape[1:]))),
+            "bias": lambda z: 0.1 * z,
+            "norm_weight": lambda z: 1.0 + 0.1 * z,
+            "norm_bias": lambda z: 0.1 * z,
+        }[e["role"]]
+        state[e["key"]] = scale(z).astype(np.float32)
+    return state
+
+
+@pytest.fixture(scope="session")
+def ref():
+    """The reference vectors (nomad_vectors_seed0.npz)."""
+    return np.load(REFERENCE / "nomad_vectors_seed0.npz")
+
+
+@pytest.fixture(scope="session")
+def manifest():
+    return json.loads((REFERENCE / "nomad_manifest.json").read_text())["entries"]
+
+
+@pytest.fixture(scope="session")
+def seed0_pth(tmp_path_factory) -> Path:
+    """A real torch file (`torch.save` of an OrderedDict of tensors) holding the seed-0 reference weights."""
+    import collections
+
+    import torch
+
+    path = tmp_path_factory.mktemp("pth") / "nomad_seed0.pth"
+    state = collections.OrderedDict((k, torch.from_numpy(v)) for k, v in reference_state_dict().items())
+    torch.save(state, path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def seed0_checkpoint(seed0_pth, tmp_path_factory) -> Path:
+    """The seed-0 weights converted into a model checkpoint by the `dcling convert` code path."""
+    from convert.commands import convert_file
+
+    out = tmp_path_factory.mktemp("ckpt") / "nomad_seed0"
+    convert_file(seed0_pth, out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def seed0_params(seed0_checkpoint):
+    from dcling_jax.models.store import load_model
+
+    params, meta = load_model(seed0_checkpoint)
+    return params

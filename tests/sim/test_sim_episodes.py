@@ -1,0 +1,75 @@
+"""Closed-loop scenarios: the expert as the policy succeeds everywhere, driving straight fails, outputs are written."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dcling_jax.sim import scenes as S
+from dcling_jax.sim.episodes import ExpertController, StraightController, build_topomap, evaluate_scenario, mean_ci95
+
+SIZE = (48, 36)
+
+
+@pytest.mark.parametrize("name", list(S.SCENARIOS))
+def test_expert_as_the_policy_succeeds_in_every_scenario(name, tmp_path):
+    summary = evaluate_scenario(name, ExpertController(), trials=1, seed=0, out_dir=tmp_path, image_size=SIZE, progress=False)
+    trial = summary["per_trial"][0]
+    assert summary["success_rate"] == 1.0, trial
+    assert trial["interventions"] == 0 and trial["collisions"] == 0
+    assert (tmp_path / f"{name}_trial00.png").stat().st_size > 1000
+    assert json.loads((tmp_path / f"{name}_summary.json").read_text())["success_rate"] == 1.0
+
+
+def test_driving_straight_fails_basic_obstacle_by_intervention(tmp_path):
+    summary = evaluate_scenario("basic_obstacle", StraightController(), trials=2, seed=0, out_dir=tmp_path, image_size=SIZE, progress=False)
+    assert summary["success_rate"] == 0.0
+    assert all(t["interventions"] + t["collisions"] > 0 for t in summary["per_trial"])
+    lo, hi = summary["interventions_per_trial"]["ci95"]
+    assert lo <= summary["interventions_per_trial"]["mean"] <= hi
+
+
+def test_topomap_nodes_are_uniformly_spaced_frames_of_the_mapped_route():
+    scene = S.make_scenario_scene("basic_obstacle", 0).with_image_size(SIZE)
+    frames, route, expert_time = build_topomap(scene, node_spacing_m=1.0)
+    nodes = np.array([f.pose[:2] for f in frames])
+    gaps = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
+    assert np.all(gaps[:-1] > 0.95) and np.all(gaps[:-1] < 1.2)
+    assert np.linalg.norm(nodes[-1] - np.asarray(scene.goal)) < 0.3
+    assert frames[0].rgb.shape == (SIZE[1], SIZE[0], 3) and frames[0].depth_m.dtype == np.float32
+    assert expert_time > 10.0
+    # the unmapped box is not in the map: the mapped route runs straight through where it stands
+    box = next(b for b in scene.boxes if not b.in_map)
+    assert np.min(np.abs(route[:, 1] - box.center[1])) < 0.3
+
+
+class _RecordingController(StraightController):
+    def __init__(self):
+        self.histories = []
+        self.topomap = None
+
+    def reset(self, topomap):
+        self.topomap = topomap
+
+    def act(self, history):
+        self.histories.append(history)
+        self.last_info = {"closest_node": 0, "reached_goal": len(self.histories) >= 5}
+        return np.array([0.3, 0.0])
+
+
+def test_controller_gets_four_frames_oldest_first_and_can_declare_the_goal(tmp_path):
+    controller = _RecordingController()
+    summary = evaluate_scenario("single_obstacle", controller, trials=1, seed=0, out_dir=tmp_path, image_size=SIZE, progress=False)
+    assert len(controller.histories) == 5 and summary["per_trial"][0]["steps"] == 5
+    assert not summary["per_trial"][0]["reached_goal"]  # it declared the goal far from it
+    last = controller.histories[-1]
+    assert len(last) == 4 and last[0].rgb.shape == (SIZE[1], SIZE[0], 3)
+    xs = [f.pose[0] for f in last]
+    assert xs == sorted(xs) and xs[0] < xs[-1]
+    assert len(controller.topomap) > 3
+
+
+def test_mean_ci95():
+    mean, lo, hi = mean_ci95([1, 2, 3, 4])
+    assert mean == 2.5 and lo == pytest.approx(2.5 - 3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2, rel=1e-5)
+    assert mean_ci95([3]) == (3.0, None, None)
