@@ -86,16 +86,23 @@ def _vint_message(path: Path) -> str:
     )
 
 
+def _first_line(err: Exception) -> str:
+    lines = str(err).strip().splitlines()
+    return lines[0] if lines else type(err).__name__
+
+
 def _describe_load_failure(path: Path, err: Exception) -> str:
     if not zipfile.is_zipfile(path):
         return (
-            f"{path}: not a readable PyTorch checkpoint ({type(err).__name__}: {err}). The file may be truncated "
-            "or not a torch file; download or copy it again."
+            f"{path}: not a readable PyTorch checkpoint (torch.load with weights_only=True raised "
+            f"{type(err).__name__}). The file may be truncated or not a torch file (download or copy it again), "
+            "or a pickle of arbitrary objects, which is refused because loading it could run code; a NoMaD "
+            "checkpoint is a dict of tensors saved with torch.save."
         )
     try:
         globals_, strings = _pickle_globals(path)
     except (zipfile.BadZipFile, StopIteration, ValueError, EOFError) as inner:
-        return f"{path}: damaged PyTorch checkpoint ({type(inner).__name__}: {inner}); copy it again."
+        return f"{path}: damaged PyTorch checkpoint ({type(inner).__name__}: {_first_line(inner)}); copy it again."
     if "model" in strings and any(not g.startswith(("torch.", "collections.")) for g in globals_):
         return _vint_message(path)
     classes = sorted(g for g in globals_ if not g.startswith(("torch._utils", "collections.OrderedDict")))

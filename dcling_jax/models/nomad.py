@@ -1,7 +1,7 @@
 """NoMaD in Flax: the vision encoder (NoMaD_ViNT), the diffusion U-Net and the distance head.
 
 Three entry points mirror the reference's `forward(func_name, ...)`:
-- `encode(obs_frames, goal_image, goal_mask)`: obs_frames (B, T, H, W, 3) with T = context_size + 1 frames,
+- `encode(obs_frames, goal_image, goal_mask, obs_depth=None)`: obs_frames (B, T, H, W, 3) with T = context_size + 1 frames,
   oldest first; goal_image (B, H, W, 3); both ImageNet-normalised. goal_mask (B,), 1 = goal hidden (bool, int or
   float 0/1). -> (B, encoding_size) context ("obsgoal_cond").
 - `predict_noise(noisy_actions, timestep, context)`: (B, len_traj_pred, 2), a scalar or (B,) step, (B, 256)
@@ -99,7 +99,8 @@ class NoMaD(nn.Module):
         )
         self.dist_pred_net = DistanceHead()
 
-    def encode(self, obs_frames, goal_image, goal_mask, train: bool = False) -> jax.Array:
+    def encode(self, obs_frames, goal_image, goal_mask, obs_depth=None, train: bool = False) -> jax.Array:
+        """NoMaD sees RGB only; `obs_depth` is accepted (and ignored) so every method shares this signature."""
         return self.vision_encoder(obs_frames, goal_image, goal_mask, train)
 
     def predict_noise(self, noisy_actions, timestep, context, block_residuals=None, return_block_outputs=False):
@@ -110,8 +111,8 @@ class NoMaD(nn.Module):
     def predict_distance(self, context) -> jax.Array:
         return self.dist_pred_net(context)
 
-    def __call__(self, obs_frames, goal_image, goal_mask, noisy_actions, timestep, train: bool = False):
-        context = self.encode(obs_frames, goal_image, goal_mask, train)
+    def __call__(self, obs_frames, goal_image, goal_mask, noisy_actions, timestep, obs_depth=None, train: bool = False):
+        context = self.encode(obs_frames, goal_image, goal_mask, obs_depth, train)
         return self.predict_noise(noisy_actions, timestep, context), self.predict_distance(context)
 
 
@@ -129,4 +130,4 @@ def example_inputs(config: NomadConfig, batch: int = 1) -> tuple[jax.Array, ...]
 
 def init_params(config: NomadConfig, key: jax.Array) -> dict:
     """Randomly initialised NoMaD parameters (the `params` collection)."""
-    return NoMaD(config).init(key, *example_inputs(config))["params"]
+    return jax.jit(NoMaD(config).init)(key, *example_inputs(config))["params"]

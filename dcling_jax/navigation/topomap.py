@@ -15,8 +15,9 @@ closest to, using the policy's predicted temporal distances (in frames):
 
 The policy interface (`dcling_jax.navigation.policy.Policy` provides it):
 - `encode_goals(obs_frames=uint8 (T, H, W, 3), obs_depth=float32 (T, H, W) in [0, 1] or None,
-  goal_images=uint8 (G, H, W, 3)) -> (context (G, D), distances (G,))`;
-- `sample_actions(context (G, D), num_samples, key) -> waypoints (G, num_samples, 8, 2)` in spacing units;
+  goal_images=uint8 (G, H, W, 3)) -> (context, distances (G,))`, the context an opaque pytree whose every
+  leaf has a leading goal axis G (a (G, 256) array for NoMaD, a dict of them for D-CLING);
+- `sample_actions(context, num_samples, key) -> waypoints (G, num_samples, 8, 2)` in spacing units;
 - `sample(obs_frames, goal_images, goal_mask (G,), num_samples, key, obs_depth=None)
   -> (waypoints (G, num_samples, 8, 2), distances (G,))`, used with the goal masked for exploration;
 - attributes `needs_depth` (bool) and `max_depth_m` (float), used by `NavigatorController`.
@@ -121,9 +122,8 @@ class Navigator:
         distances = np.asarray(distances, np.float32).reshape(-1)
         self.closest_node = localize(distances, start)
         sg_idx = choose_subgoal(distances, self.close_threshold)
-        waypoints = np.asarray(
-            self.policy.sample_actions(context[sg_idx : sg_idx + 1], self.num_samples, self._next_key())
-        )[0]
+        subgoal_context = jax.tree.map(lambda leaf: leaf[sg_idx : sg_idx + 1], context)
+        waypoints = np.asarray(self.policy.sample_actions(subgoal_context, self.num_samples, self._next_key()))[0]
         return NavStep(
             waypoint=self._executed(waypoints),
             waypoints=waypoints,

@@ -83,16 +83,18 @@ def _depthwise_input_grad(dy, kernel, stride, padding, in_hw):
 
 
 def _depthwise_kernel_grad(x, dy, kernel_hw, stride, padding):
-    """dkernel[i, j, 0, c] = sum over n, a, b of dy[n, a, b, c] * xp[n, i + s*a, j + s*b, c]."""
+    """dkernel[i, j, 0, c] = sum over n, a, b of dy[n, a, b, c] * xp[n, i + s*a, j + s*b, c].
+
+    All k*k products go into one variadic reduction over (a, b), so each image's slice of dy and x
+    is read once while it is in cache; the (N, C) partial sums are then added over the batch.
+    """
     kh, kw = kernel_hw
     xp = _pad_hw(x, padding)
     out_h, out_w = dy.shape[1:3]
-    sums = [
-        jnp.sum(dy * _window(xp, i, j, stride, out_h, out_w), axis=(0, 1, 2))
-        for i in range(kh)
-        for j in range(kw)
-    ]
-    return jnp.stack(sums).reshape(kh, kw, 1, -1)
+    products = [dy * _window(xp, i, j, stride, out_h, out_w) for i in range(kh) for j in range(kw)]
+    zeros = [jnp.zeros((), dy.dtype)] * len(products)
+    per_image = lax.reduce(products, zeros, lambda a, b: [u + v for u, v in zip(a, b)], (1, 2))
+    return jnp.sum(jnp.stack(per_image), axis=1).reshape(kh, kw, 1, -1)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(2, 3))

@@ -69,7 +69,10 @@ def depthwise_conv2d(x: jax.Array, kernel: jax.Array, stride: int, padding: Padd
 
 def pointwise(x: jax.Array, kernel: jax.Array) -> jax.Array:
     """1x1 convolution / dense layer on the last axis. x (..., Cin), kernel (Cin, Cout) -> (..., Cout)."""
-    return jnp.einsum("...i,io->...o", x, kernel)
+    # A 2-D matrix product: with the leading axes kept, XLA's CPU backend transposes the output
+    # gradient in memory to form the kernel gradient.
+    flat = x.reshape(-1, x.shape[-1]) @ kernel
+    return flat.reshape(*x.shape[:-1], kernel.shape[-1])
 
 
 def conv1d(x: jax.Array, kernel: jax.Array, stride: int, padding: tuple[int, int]) -> jax.Array:

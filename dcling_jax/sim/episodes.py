@@ -12,8 +12,10 @@ checked SUBSTEPS times per period. A controller may expose `last_info` (a dict, 
 
 Safety: when the clearance drops below SAFETY_CLEARANCE_M the robot is stopped and an intervention counted;
 the operator then puts it back on the mapped route at the nearest safe pose and the episode continues. A
-negative clearance (overlap) is a collision. Success = within GOAL_RADIUS_M of the goal at the end, with no
-collision and no intervention, before the time limit (3 x the expert's time on the mapped route + 30 s).
+negative clearance (overlap) is a collision. The episode ends when the robot comes within GOAL_RADIUS_M / 2 of
+the goal, when the controller declares the goal, at the time limit (3 x the expert's time on the mapped route
++ 30 s, or `max_steps`), or after MAX_INTERVENTIONS. Success = within GOAL_RADIUS_M of the goal at the end,
+with no collision and no intervention.
 """
 
 from __future__ import annotations
@@ -98,20 +100,24 @@ def build_topomap(scene: Scene, node_spacing_m: float = 1.0) -> tuple[list[Frame
     mapped = scene.mapped()
     world = World(mapped)
     try:
-        drive = drive_expert(world, Expert(Planner(mapped, mapped.goal), ()), mapped.start, max_time_s=600.0)
+        drive = drive_expert(world, Expert(Planner(mapped, mapped.goal), ()), mapped.start, max_time_s=600.0, render=False)
+        if not drive.reached:
+            raise RuntimeError(f"scenario {scene.name}: the expert did not reach the goal on the mapped route")
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(drive.poses[:, :2], axis=0), axis=1))])
+        keep, next_s = [], 0.0
+        for i, si in enumerate(s):
+            if si >= next_s:
+                keep.append(i)
+                next_s = si + node_spacing_m
+        if keep[-1] != len(s) - 1:
+            keep.append(len(s) - 1)
+        frames = []
+        for i in keep:
+            world.set_state(drive.poses[i], i / RATE_HZ)
+            rgb, depth = world.render()
+            frames.append(Frame(rgb, depth, drive.poses[i].copy()))
     finally:
         world.close()
-    if not drive.reached:
-        raise RuntimeError(f"scenario {scene.name}: the expert did not reach the goal on the mapped route")
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(drive.poses[:, :2], axis=0), axis=1))])
-    keep, next_s = [], 0.0
-    for i, si in enumerate(s):
-        if si >= next_s:
-            keep.append(i)
-            next_s = si + node_spacing_m
-    if keep[-1] != len(s) - 1:
-        keep.append(len(s) - 1)
-    frames = [Frame(drive.rgb[i], drive.depth_m[i], drive.poses[i].copy()) for i in keep]
     return frames, drive.poses, (len(drive.poses) - 1) / RATE_HZ
 
 
@@ -138,7 +144,6 @@ def run_episode(scene: Scene, controller, topomap: list[Frame], route: np.ndarra
         interventions, collisions = 0, 0
         poses, collision_pts, intervention_pts, infos = [pose.copy()], [], [], []
         history: list[Frame] = []
-        declared = False
         goal = np.asarray(scene.goal)
         world.set_state(pose, t)
         while t < time_limit_s and (max_steps is None or steps < max_steps) and interventions < MAX_INTERVENTIONS:
@@ -150,30 +155,27 @@ def run_episode(scene: Scene, controller, topomap: list[Frame], route: np.ndarra
             infos.append(info)
             steps += 1
             if info.get("reached_goal"):
-                declared = True
                 break
             v, w = follow_waypoint(waypoint, dt)
             for _ in range(SUBSTEPS):
                 new = integrate(pose, v, w, dt / SUBSTEPS)
                 t += dt / SUBSTEPS
                 world.set_state(new, t)
+                length += float(np.linalg.norm(new[:2] - pose[:2]))
+                pose = new
                 clearance = world.clearance()
                 if clearance < 0.0:
                     collisions += 1
-                    collision_pts.append(new[:2].copy())
+                    collision_pts.append(pose[:2].copy())
                 if clearance < SAFETY_CLEARANCE_M:
                     interventions += 1
-                    intervention_pts.append(new[:2].copy())
-                    new = _nudge(world, route)
-                    world.set_state(new, t)
+                    intervention_pts.append(pose[:2].copy())
+                    pose = _nudge(world, route)
+                    world.set_state(pose, t)
                     history = []
-                    length += float(np.linalg.norm(new[:2] - pose[:2])) if clearance >= 0 else 0.0
-                    pose = new
                     break
-                length += float(np.linalg.norm(new[:2] - pose[:2]))
-                pose = new
             poses.append(pose.copy())
-            if not declared and float(np.linalg.norm(pose[:2] - goal)) < GOAL_RADIUS_M * 0.5:
+            if float(np.linalg.norm(pose[:2] - goal)) < GOAL_RADIUS_M / 2:
                 break
         reached = float(np.linalg.norm(pose[:2] - goal)) < GOAL_RADIUS_M
         return Trial(

@@ -11,7 +11,7 @@ out/<dataset>/<traj>/...          the trajectories (`dcling_jax.data.format`); <
 out/splits/{train,test}/traj_names.txt   seeded split (a single trajectory goes to train)
 out/data_config.yaml              {<dataset>: {metric_waypoint_spacing: 0.15, ...}, action_stats: {min, max}}
 ```
-Trajectory i uses the scene seeded by (seed, i); the same seed gives the same dataset.
+Trajectory i uses the scene seeded by (seed, i, domain); the same seed gives the same dataset.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from dcling_jax.sim.expert import Expert, NoRouteError, Planner
 from dcling_jax.sim.robot import MAX_V, World, integrate
-from dcling_jax.sim.scenes import ROBOT_RADIUS_M, Scene, make_domain_scene, rasterize
+from dcling_jax.sim.scenes import DOMAINS, ROBOT_RADIUS_M, Scene, make_domain_scene, rasterize
 
 RATE_HZ = 3.0
 EXPERT_SPEED_M_S = MAX_V
@@ -113,7 +113,7 @@ def drive_expert(world: World, expert: Expert, start, max_time_s: float, render:
 def record_trajectory(domain: str, seed: int, index: int, image_size=(160, 120), max_time_s: float = 90.0) -> Drive:
     """One successful, collision-free demonstration in the scene seeded by (seed, index)."""
     for attempt in range(MAX_ROUTE_TRIES):
-        scene_seed = int(np.random.SeedSequence([seed, index, attempt]).generate_state(1)[0])
+        scene_seed = int(np.random.SeedSequence([seed, index, attempt, DOMAINS.index(domain)]).generate_state(1)[0])
         rng = np.random.default_rng(scene_seed)
         scene = make_domain_scene(domain, scene_seed).with_image_size(tuple(image_size))
         try:

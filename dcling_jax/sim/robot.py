@@ -16,10 +16,8 @@ import atexit
 import math
 from dataclasses import dataclass
 
+import mujoco  # the package's __init__ has chosen the GL backend by now
 import numpy as np
-
-import dcling_jax.sim  # noqa: F401  (chooses the GL backend before mujoco is imported)
-import mujoco
 
 from dcling_jax.sim.scenes import (
     CLEARANCE_RANGE_M,
@@ -78,6 +76,14 @@ def _gl_context():
     """One offscreen GL context per process (EGL or OSMesa, from MUJOCO_GL); raises if none can be made."""
     global _GL_CONTEXT
     if _GL_CONTEXT is None:
+        backend = getattr(getattr(mujoco, "GLContext", None), "__module__", "") or ""
+        if not backend.startswith(("mujoco.egl", "mujoco.osmesa")):
+            raise RuntimeError(
+                "could not create an offscreen GL context for MuJoCo rendering: mujoco's GL backend is "
+                f"{backend or 'disabled'!r}, not EGL or OSMesa. Set MUJOCO_GL=egl (or osmesa) in the environment, or "
+                "import dcling_jax.sim before mujoco; install the GL libraries (Debian: libegl1 libegl-mesa0 "
+                "libgl1-mesa-dri libgbm1 libopengl0, or libosmesa6 for OSMesa)"
+            )
         try:
             ctx = mujoco.GLContext(64, 64)
         except Exception as err:  # the backends raise various types

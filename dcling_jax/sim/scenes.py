@@ -20,7 +20,7 @@ import bisect
 import dataclasses
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -284,7 +284,7 @@ def _pretrain_materials(rng: np.random.Generator) -> tuple[Material, ...]:
     return tuple(mats)
 
 
-def _office_materials(rng: np.random.Generator) -> tuple[Material, ...]:
+def office_materials(rng: np.random.Generator) -> tuple[Material, ...]:
     carpet = tuple(float(v) for v in np.array([0.35, 0.38, 0.45]) + rng.uniform(-0.05, 0.05, 3))
     return (
         Material("carpet", "flat", carpet, tuple(c * 0.8 for c in carpet), "random", (4.0, 4.0)),
@@ -373,6 +373,8 @@ def pretrain_corridor(rng: np.random.Generator) -> Scene:
         Box((length + t, (width + leg) / 2), (t, (width + leg) / 2 + t), height, wall),  # outer wall of the leg
         Box((length - width - t, width + leg / 2), (t, leg / 2), height, wall),  # inner wall of the leg
         Box((length - width / 2, width + leg + t), (width / 2 + t, t), height, wall),  # closed end of the leg
+        # the inside of the L is solid, so that nothing can be planned or seen outside the corridor
+        Box(((length - width) / 2 - t, width + 2 * t + leg / 2), ((length - width) / 2, leg / 2 + 0.1), height, wall),
     ]
     for _ in range(int(rng.integers(3, 7))):
         x = float(rng.uniform(1.5, length - width - 1.0))
@@ -406,7 +408,7 @@ def pretrain_crowd(rng: np.random.Generator) -> Scene:
 
 def _office_style(rng: np.random.Generator) -> dict:
     return dict(
-        materials=_office_materials(rng),
+        materials=office_materials(rng),
         floor_material="carpet",
         light_diffuse=float(rng.uniform(0.45, 0.6)),
         light_dir=(0.0, 0.0, -1.0),
@@ -518,17 +520,16 @@ def dynamic_corridor(rng: np.random.Generator) -> Scene:
 
 def long_range(rng: np.random.Generator) -> Scene:
     """About 50 m: half a circuit of the office ring through two junctions, with changes that the map lacks."""
-    base = office_building(rng)
-    w, h = 32.0, 20.0
-    c = 2.4
+    w, h, c = 36.0, 20.0, 2.4
+    base = office_building(rng, size=(w, h), corridor=c, cross_x=(12.0, 24.0))
     changes = [
         Box((6.0, c / 2 + 0.4), (0.3, 0.3), 0.6, "cardboard", 0.3, "box", in_map=False),
-        Box((26.0, c / 2 - 0.4), (0.3, 0.3), 0.6, "cardboard", 0.0, "box", in_map=False),
+        Box((29.0, c / 2 - 0.4), (0.3, 0.3), 0.6, "cardboard", 0.0, "box", in_map=False),
     ]
     changes += chair(w - c / 2 + 0.3, 6.0, math.pi / 2, in_map=False)
     route_clear = [b for b in base.boxes if b.kind == "wall" or not _near_route(b.center, w, h, c)]
     cyls = tuple(cy for cy in base.cylinders if not _near_route(cy.center, w, h, c))
-    people = (Person(((4.0, c / 2 + 0.5), (28.0, c / 2 + 0.5)), 0.4, "clothes", 10.0),)
+    people = (Person(((4.0, c / 2 + 0.5), (w - 4.0, c / 2 + 0.5)), 0.4, "clothes", 10.0),)
     return dataclasses.replace(
         base, name="long_range", boxes=tuple(route_clear + changes), cylinders=cyls, people=people,
         start=(c / 2, h / 2 - 1.0, -math.pi / 2), goal=(w - c / 2, h / 2),
@@ -586,7 +587,6 @@ class Grid:
     occupied: np.ndarray  # (rows, cols) bool
     origin: tuple[float, float]
     resolution: float
-    meta: dict = field(default_factory=dict)
 
     def to_cell(self, xy: np.ndarray) -> np.ndarray:
         """(..., 2) metres -> (..., 2) integer (row, col), clipped to the grid."""

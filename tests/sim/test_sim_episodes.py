@@ -73,3 +73,31 @@ def test_mean_ci95():
     mean, lo, hi = mean_ci95([1, 2, 3, 4])
     assert mean == 2.5 and lo == pytest.approx(2.5 - 3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2, rel=1e-5)
     assert mean_ci95([3]) == (3.0, None, None)
+
+
+def test_cli_eval_builds_the_controller_from_the_checkpoint_and_runs_every_scenario(tmp_path, monkeypatch, capsys):
+    import sys
+    import types
+
+    from dcling_jax.cli import main as dcling
+
+    loaded = []
+
+    class FakeNavigatorController(StraightController):
+        @classmethod
+        def from_checkpoint(cls, ckpt_dir):
+            loaded.append(ckpt_dir)
+            return cls()
+
+    fake = types.ModuleType("dcling_jax.navigation.topomap")
+    fake.NavigatorController = FakeNavigatorController
+    monkeypatch.setitem(sys.modules, "dcling_jax.navigation.topomap", fake)
+    args = ["sim", "eval", "--checkpoint", str(tmp_path / "ckpt"), "--scenario", "all", "--trials", "1", "--out", str(tmp_path / "eval"), "--image-size", "32", "24", "--max-steps", "4"]
+    assert dcling(args) == 0
+    assert loaded == [str(tmp_path / "ckpt")]
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    assert [line["scenario"] for line in lines] == list(S.SCENARIOS)
+    for name in S.SCENARIOS:
+        summary = json.loads((tmp_path / "eval" / f"{name}_summary.json").read_text())
+        assert summary["per_trial"][0]["steps"] <= 4 and summary["success_rate"] == 0.0
+        assert (tmp_path / "eval" / f"{name}_trial00.png").exists()

@@ -8,7 +8,7 @@ import pytest
 from dcling_jax.sim import scenes as S
 from dcling_jax.sim.robot import MAX_V, MAX_W, World, follow_waypoint, integrate, to_robot_frame
 
-MATS = S._office_materials(np.random.default_rng(0))
+MATS = S.office_materials(np.random.default_rng(0))
 CAMERA = S.CameraSpec("pinhole", 110.0, 0.5, (32, 24))
 
 

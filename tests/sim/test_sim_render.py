@@ -9,7 +9,7 @@ import pytest
 from dcling_jax.sim import scenes as S
 from dcling_jax.sim.robot import World, fisheye_maps
 
-MATS = S._office_materials(np.random.default_rng(0))
+MATS = S.office_materials(np.random.default_rng(0))
 
 
 def _wall_scene(camera, distance, pillars=()):

@@ -1,0 +1,278 @@
+"""A checkpoint as a navigation policy: camera frames and goal images in, waypoints and distances out.
+
+`Policy.from_checkpoint(dir)` reads any checkpoint this project writes: a model checkpoint (`models/store.py`,
+e.g. from `dcling convert`) or a training work directory (the newest step; the EMA weights merged with the
+frozen ones). The method registry (`methods.py`) supplies the model, so NoMaD, D-CLING and the baselines all
+run through the same code.
+
+Inputs (all numpy or jax arrays):
+- obs_frames: uint8 (T, H, W, 3) RGB, T = context_size + 1, oldest first;
+- goal_images: uint8 (G, H, W, 3) RGB, one per goal (topomap node);
+- goal_mask: (G,) 0/1, 1 = goal hidden (exploration: the goal image is then ignored);
+- obs_depth: float32 (T, H, W), depth in metres / max_depth_m clipped to [0, 1], for methods that read depth
+  (`needs_depth`), else None.
+Frames whose size is not the model's `image_size` are resized as the deployment code does (PIL bicubic, no
+aspect crop; depth nearest-neighbour). ImageNet normalisation runs on the device inside the compiled function.
+
+Outputs: waypoints float32 (G, S, 8, 2) in spacing units (`actions.get_action` of the sampled normalised
+deltas; multiply by `actions.deployment_metres_per_unit()` for metres on the robot), S samples per goal; distances
+float32 (G,) predicted temporal distance to each goal in frames. A context is the model's opaque pytree with a
+leading goal axis ((G, 256) for NoMaD, {"rgb", "depth"} for D-CLING).
+
+Every entry point is one `jax.jit` function, compiled once per input shape: all goals and samples go in one
+batch and the denoising steps run inside one `lax.scan` (`diffusion.sample`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dcling_jax import diffusion
+from dcling_jax.actions import ActionStats, get_action
+from dcling_jax.data.images import imagenet_normalize, resize, resize_depth
+from dcling_jax.methods import Method, get_method
+from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.store import is_model_checkpoint, load_model
+
+DEFAULT_MAX_DEPTH_M = 10.0
+NOMAD_METHODS = ("nomad", "nomad_ft")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyCheckpoint:
+    """What a checkpoint holds for inference. params: numpy parameter tree of the method's model."""
+
+    method: str
+    config: NomadConfig
+    params: dict
+    action_stats: ActionStats
+    max_depth_m: float
+    source: str
+
+
+def read_checkpoint(ckpt_dir: str | Path) -> PolicyCheckpoint:
+    """A model checkpoint or a training work directory (newest step, EMA weights) -> PolicyCheckpoint."""
+    path = Path(ckpt_dir).absolute()
+    if is_model_checkpoint(path):
+        params, meta = load_model(path)
+        max_depth_m = float(meta.extra.get("max_depth_m", DEFAULT_MAX_DEPTH_M))
+        return PolicyCheckpoint(
+            meta.method, meta.config, params, ActionStats.from_dict(meta.action_stats), max_depth_m, str(path)
+        )
+    return _read_training_run(path)
+
+
+def _read_training_run(path: Path) -> PolicyCheckpoint:
+    from dcling_jax.training.checkpoint import Checkpointer, read_metadata
+
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path} does not exist; give a model checkpoint or a training work directory")
+    metadata = read_metadata(path)
+    with Checkpointer(path, save_every_steps=1, keep=1, metadata=metadata) as checkpointer:
+        restored = checkpointer.restore_latest()
+    for key in ("method", "model", "action_stats"):
+        if key not in restored.metadata:
+            raise ValueError(f"checkpoint {path}/{restored.step}: metadata lacks {key!r}; was it written by `dcling train`?")
+    method = get_method(restored.metadata["method"])
+    params = method.merge(restored.frozen or {}, restored.state["ema"])
+    max_depth_m = float(restored.metadata.get("config", {}).get("max_depth_m", DEFAULT_MAX_DEPTH_M))
+    return PolicyCheckpoint(
+        method.name,
+        NomadConfig.from_dict(restored.metadata["model"]),
+        jax.tree.map(np.asarray, params),
+        ActionStats.from_dict(restored.metadata["action_stats"]),
+        max_depth_m,
+        f"{path}/{restored.step}",
+    )
+
+
+def load_nomad_params(ckpt_dir: str | Path) -> tuple[dict, NomadConfig]:
+    """NoMaD parameters (numpy tree) and config of a checkpoint of method nomad or nomad_ft (for export-torch)."""
+    ckpt = read_checkpoint(ckpt_dir)
+    if ckpt.method not in NOMAD_METHODS:
+        raise ValueError(
+            f"{ckpt.source} holds a {ckpt.method!r} model; only NoMaD checkpoints (methods {list(NOMAD_METHODS)}) "
+            "can be written as a PyTorch NoMaD state_dict"
+        )
+    return ckpt.params, ckpt.config
+
+
+class Policy:
+    """A jitted sampler over one checkpoint's parameters. See the module docstring for shapes and units."""
+
+    def __init__(
+        self,
+        method: Method,
+        config: NomadConfig,
+        params: dict,
+        action_stats: ActionStats,
+        max_depth_m: float = DEFAULT_MAX_DEPTH_M,
+    ):
+        self.method = method
+        self.config = config
+        self.params = jax.device_put(params)
+        self.action_stats = action_stats
+        self.max_depth_m = max_depth_m
+        self.schedule = diffusion.ddpm_schedule(config.num_diffusion_iters)
+        self._encode_goals = jax.jit(self._encode_fn)
+        self._sample_actions = jax.jit(self._sample_actions_fn, static_argnames="num_samples")
+        self._sample = jax.jit(self._sample_fn, static_argnames="num_samples")
+        self._rollout = jax.jit(self._rollout_fn)
+
+    @classmethod
+    def from_checkpoint(cls, ckpt_dir: str | Path) -> Policy:
+        ckpt = read_checkpoint(ckpt_dir)
+        return cls(get_method(ckpt.method), ckpt.config, ckpt.params, ckpt.action_stats, ckpt.max_depth_m)
+
+    @property
+    def needs_depth(self) -> bool:
+        return self.method.needs_depth
+
+    # ---- public entry points (uint8 frames) -------------------------------------------------------------
+
+    def encode_goals(self, obs_frames, obs_depth, goal_images):
+        """-> (context pytree with leading G, distances (G,) frames); the goals are not masked."""
+        obs, goals, depth = self._prepare(obs_frames, goal_images, obs_depth)
+        mask = jnp.zeros(len(goals), jnp.int32)
+        return self._encode_goals(self.params, obs, goals, mask, depth)
+
+    def sample_actions(self, context, num_samples: int, key: jax.Array) -> jax.Array:
+        """context with leading G -> waypoints (G, num_samples, 8, 2) spacing units, noise drawn from `key`."""
+        return self._sample_actions(self.params, context, key, num_samples=num_samples)
+
+    def sample(self, obs_frames, goal_images, goal_mask, num_samples: int, key: jax.Array, obs_depth=None):
+        """Encode every goal, predict its distance and sample `num_samples` trajectories for it, in one call.
+        -> (waypoints (G, num_samples, 8, 2), distances (G,))."""
+        obs, goals, depth = self._prepare(obs_frames, goal_images, obs_depth)
+        mask = self._check_mask(goal_mask, len(goals))
+        return self._sample(self.params, obs, goals, mask, depth, key, num_samples=num_samples)
+
+    def rollout(self, obs, goals, goal_mask, init_noise, step_noises, obs_depth=None) -> dict:
+        """The path of `sample` below the uint8 front end, with explicit noise, for parity checks.
+
+        obs float32 (T, H, W, 3) and goals (G, H, W, 3), ImageNet-normalised, at the model's image size;
+        init_noise (G, S, 8, 2) and step_noises (num_diffusion_iters, G, S, 8, 2) standard normal.
+        -> dict: context, distances (G,), noise_pred / pred_x0 / trajectory (steps, G, S, 8, 2),
+        naction (G, S, 8, 2) normalised deltas, waypoints (G, S, 8, 2) spacing units."""
+        mask = self._check_mask(goal_mask, len(goals))
+        depth = None if obs_depth is None else jnp.asarray(obs_depth, jnp.float32)
+        self._check_depth(depth)
+        return self._rollout(self.params, jnp.asarray(obs), jnp.asarray(goals), mask, depth, init_noise, step_noises)
+
+    def serving_function(self, num_samples: int):
+        """A pure function with the parameters closed over (constants when traced), for `jax.export`:
+        (obs_frames uint8 (T, H, W, 3), goal_images uint8 (G, H, W, 3), goal_mask int32 (G,), key_data uint32
+        (2,)[, obs_depth float32 (T, H, W)]) -> (waypoints (G, num_samples, 8, 2), distances (G,)). Frames must
+        already be at the model's image size."""
+        params = self.params
+
+        def serve(obs_frames, goal_images, goal_mask, key_data, obs_depth=None):
+            key = jax.random.wrap_key_data(key_data)
+            return self._sample_fn(params, obs_frames, goal_images, goal_mask, obs_depth, key, num_samples)
+
+        return serve
+
+    # ---- host-side input checks and resizing -----------------------------------------------------------
+
+    def _prepare(self, obs_frames, goal_images, obs_depth):
+        obs = self._frames(obs_frames, "obs_frames")
+        if len(obs) != self.config.num_obs_frames:
+            raise ValueError(f"obs_frames must hold {self.config.num_obs_frames} frames (context + current), got {len(obs)}")
+        goals = self._frames(goal_images, "goal_images")
+        depth = None
+        if obs_depth is not None:
+            depth = np.asarray(obs_depth, np.float32)
+            if depth.shape != np.shape(obs_frames)[:3]:
+                raise ValueError(f"obs_depth must be (T, H, W) = {np.shape(obs_frames)[:3]}, got {depth.shape}")
+            if depth.shape[1:] != obs.shape[1:3]:
+                depth = np.stack([resize_depth(d, self.config.image_size, center_crop=False) for d in depth])
+        self._check_depth(depth)
+        return obs, goals, depth
+
+    def _frames(self, images, name: str) -> np.ndarray:
+        images = np.asarray(images)
+        if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+            raise ValueError(f"{name} must be uint8 (N, H, W, 3) RGB, got {images.dtype} {images.shape}")
+        w, h = self.config.image_size
+        if images.shape[1:3] != (h, w):
+            images = np.stack([resize(image, (w, h), center_crop=False) for image in images])
+        return images
+
+    def _check_depth(self, depth) -> None:
+        if self.needs_depth and depth is None:
+            raise ValueError(f"method {self.method.name} reads depth: pass obs_depth (T, H, W) in [0, 1]")
+        if not self.needs_depth and depth is not None:
+            raise ValueError(f"method {self.method.name} reads no depth: pass obs_depth=None")
+
+    @staticmethod
+    def _check_mask(goal_mask, num_goals: int) -> jax.Array:
+        mask = jnp.asarray(goal_mask).astype(jnp.int32).reshape(-1)
+        if mask.shape != (num_goals,):
+            raise ValueError(f"goal_mask must have one entry per goal ({num_goals}), got shape {np.shape(goal_mask)}")
+        return mask
+
+    # ---- traced functions --------------------------------------------------------------------------------
+
+    def _encode_fn(self, params, obs, goals, goal_mask, obs_depth):
+        """obs (T, H, W, 3), goals (G, H, W, 3): uint8 or normalised float -> (context, distances (G,))."""
+        if obs.dtype == jnp.uint8:
+            obs, goals = imagenet_normalize(obs), imagenet_normalize(goals)
+        g = goals.shape[0]
+        obs = jnp.broadcast_to(obs[None], (g,) + obs.shape)
+        if obs_depth is not None:
+            obs_depth = jnp.broadcast_to(obs_depth[None], (g,) + obs_depth.shape)
+        context = self.method.encode(self.config, params, obs, goals, goal_mask, obs_depth)
+        distances = self.method.predict_distance(self.config, params, context)[:, 0]
+        return context, distances
+
+    def _denoise(self, params, context, init_noise, step_noises) -> diffusion.SampleResult:
+        """context (G, ...), noise (G, S, 8, 2) and (steps, G, S, 8, 2) -> SampleResult over G * S rows."""
+        g, s = init_noise.shape[:2]
+        flat_context = jax.tree.map(lambda c: jnp.repeat(c, s, axis=0), context)
+
+        def denoise_fn(x, t):
+            return self.method.predict_noise(self.config, params, x, t, flat_context)
+
+        flat_init = init_noise.reshape((g * s,) + init_noise.shape[2:])
+        flat_steps = step_noises.reshape(step_noises.shape[:1] + flat_init.shape)
+        return diffusion.sample(self.schedule, denoise_fn, flat_init, flat_steps)
+
+    def _noise(self, key, num_goals: int, num_samples: int):
+        shape = (num_goals, num_samples, self.config.len_traj_pred, 2)
+        return diffusion.sampling_noise(key, self.schedule, shape)
+
+    def _waypoints(self, naction, num_goals: int) -> jax.Array:
+        return get_action(naction, self.action_stats).reshape((num_goals, -1) + naction.shape[1:])
+
+    def _sample_actions_fn(self, params, context, key, num_samples):
+        g = jax.tree.leaves(context)[0].shape[0]
+        result = self._denoise(params, context, *self._noise(key, g, num_samples))
+        return self._waypoints(result.actions, g)
+
+    def _sample_fn(self, params, obs, goals, goal_mask, obs_depth, key, num_samples):
+        context, distances = self._encode_fn(params, obs, goals, goal_mask, obs_depth)
+        return self._sample_actions_fn(params, context, key, num_samples), distances
+
+    def _rollout_fn(self, params, obs, goals, goal_mask, obs_depth, init_noise, step_noises):
+        g = goals.shape[0]
+        context, distances = self._encode_fn(params, obs, goals, goal_mask, obs_depth)
+        result = self._denoise(params, context, init_noise, step_noises)
+
+        def per_goal(x):  # (steps, G * S, 8, 2) -> (steps, G, S, 8, 2)
+            return x.reshape(x.shape[:1] + (g, -1) + x.shape[2:])
+
+        return {
+            "context": context,
+            "distances": distances,
+            "noise_pred": per_goal(result.noise_pred),
+            "pred_x0": per_goal(result.pred_x0),
+            "trajectory": per_goal(result.trajectory),
+            "naction": result.actions.reshape((g, -1) + result.actions.shape[1:]),
+            "waypoints": self._waypoints(result.actions, g),
+        }
+

@@ -1,0 +1,43 @@
+"""The train state: only what training changes. The frozen parameters are passed to the step separately.
+
+    step       int32 scalar, optimiser steps taken
+    trainable  the method's trainable parameter tree
+    ema        EMA of `trainable` (same structure), used for evaluation and the policy
+    opt_state  optax state, for `trainable` only
+    rng        the run's base PRNG key (raw uint32[2]); step k uses fold_in(rng, k)
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+
+@flax.struct.dataclass
+class TrainState:
+    step: jax.Array
+    trainable: dict
+    ema: dict
+    opt_state: optax.OptState
+    rng: jax.Array
+
+    @classmethod
+    def create(cls, trainable: dict, tx: optax.GradientTransformation, seed: int) -> "TrainState":
+        trainable = jax.tree.map(jnp.asarray, trainable)
+        return cls(
+            step=jnp.zeros((), jnp.int32),
+            trainable=trainable,
+            ema=jax.tree.map(jnp.copy, trainable),
+            opt_state=tx.init(trainable),
+            rng=jax.random.key_data(jax.random.key(seed)),
+        )
+
+    def step_key(self) -> jax.Array:
+        """The PRNG key of the current step: fold_in(base key, step). Same seed and step -> same draws."""
+        return jax.random.fold_in(jax.random.wrap_key_data(self.rng), self.step)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (what a checkpoint holds)."""
+        return {"step": self.step, "trainable": self.trainable, "ema": self.ema, "opt_state": self.opt_state, "rng": self.rng}

@@ -1,0 +1,178 @@
+"""Loading, checking and round-tripping training configs, and the configs shipped in experiments/configs."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from dcling_jax.data.config import DatasetSpec
+from dcling_jax.models.config import NomadConfig
+from dcling_jax.training.config import (
+    ConfigError,
+    DatasetConfig,
+    TrainConfig,
+    config_from_dict,
+    load_config,
+)
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "experiments" / "configs"
+CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
+DATASET = {"data_folder": "data/x", "train": "splits/train", "test": "splits/test", "metric_waypoint_spacing": 0.25}
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "run.yaml"
+    path.write_text(text)
+    return path
+
+
+def _minimal(**extra):
+    return {"method": "dcling", "datasets": {"recon": dict(DATASET)}, **extra}
+
+
+def test_shipped_configs_exist_for_every_method_and_size():
+    names = {p.stem for p in CONFIGS}
+    for method in ("nomad_ft", "nomad_ef", "dcling", "dcling_rgb"):
+        assert {method, f"{method}_small", f"{method}_tiny"} <= names
+    assert {"nomad_pretrain", "nomad_pretrain_small"} <= names
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_shipped_config_loads_and_says_how_to_run_it(path):
+    config = load_config(path)
+    text = path.read_text()
+    assert text.startswith("# ")
+    header = text.split("\nmethod:")[0]
+    assert f"--config experiments/configs/{path.name}" in header
+    assert "Cost:" in header
+    if not path.stem.startswith("nomad_pretrain"):
+        assert config.method == path.stem.removesuffix("_small").removesuffix("_tiny")
+    assert config.run_name == path.stem
+
+
+@pytest.mark.parametrize("method", ["nomad_ft", "nomad_ef", "dcling", "dcling_rgb"])
+def test_full_size_fine_tuning_configs_use_the_papers_settings(method):
+    config = load_config(CONFIG_DIR / f"{method}.yaml")
+    assert (config.epochs, config.batch_size, config.lr) == (30, 256, 2.5e-5)
+    assert (config.optimizer, config.scheduler, config.warmup) == ("adamw", "cosine", True)
+    assert config.weight_decay == 0.01
+    assert config.model == NomadConfig()
+
+
+def test_small_configs_share_the_architecture_of_the_small_pretraining():
+    pretrain = load_config(CONFIG_DIR / "nomad_pretrain_small.yaml").model
+    for path in CONFIG_DIR.glob("*_small.yaml"):
+        config = load_config(path)
+        assert config.model == pretrain, path.name
+        assert 16 <= config.batch_size <= 32
+
+
+def test_misspelt_keys_name_the_key_and_the_closest_valid_one(tmp_path):
+    cases = {
+        "bach_size: 8": "unknown key 'bach_size'; did you mean 'batch_size'?",
+        "encodng_size: 8": "did you mean 'encoding_size'?",
+        "model: {down_dim: [8]}": "unknown key 'model.down_dim'; did you mean 'model.down_dims'?",
+        "checkpoint: {keep_last: 2}": "unknown key 'checkpoint.keep_last'; did you mean 'checkpoint.keep'?",
+    }
+    for line, message in cases.items():
+        path = _write(tmp_path, yaml.safe_dump(_minimal()) + line + "\n")
+        with pytest.raises(ConfigError) as err:
+            load_config(path)
+        assert message in str(err.value)
+        assert str(path) in str(err.value)
+    bad = _minimal()
+    bad["datasets"]["recon"]["end_slak"] = 3
+    with pytest.raises(ConfigError, match=r"'datasets\.recon\.end_slak'; did you mean 'datasets\.recon\.end_slack'"):
+        config_from_dict(bad)
+
+
+def test_unused_nomad_yaml_keys_are_refused_with_the_reason():
+    with pytest.raises(ConfigError, match="use_wandb.*TensorBoard"):
+        config_from_dict(_minimal(use_wandb=True))
+
+
+def test_wrong_values_and_types_name_the_key():
+    cases = [
+        (_minimal(method="dclin"), "did you mean 'dcling'"),
+        (_minimal(batch_size="big"), "batch_size: expected an integer"),
+        (_minimal(batch_size=0), "batch_size must be positive"),
+        (_minimal(warmup="yes please"), "warmup: expected true or false"),
+        (_minimal(image_size=[96]), "model.image_size: expected a list of 2"),
+        (_minimal(goal_mask_prob=1.5), "goal_mask_prob must be in"),
+        (_minimal(scheduler="cyclic"), "scheduler: 'cyclic' is not one of"),
+        ({"method": "dcling", "datasets": {"r": {"data_folder": "x", "test": "t"}}}, "nothing to train on"),
+        ({"method": "dcling"}, "missing required key"),
+    ]
+    for values, message in cases:
+        with pytest.raises(ConfigError, match=message):
+            config_from_dict(values)
+
+
+def test_nomad_yaml_style_values_are_read(tmp_path):
+    text = yaml.safe_dump(_minimal()) + "lr: 1e-4\nalpha: 1e-4\ncontext_size: 5\ndown_dims: [32, 64]\n"
+    config = load_config(_write(tmp_path, text))
+    assert config.lr == 1e-4 and config.alpha == 1e-4
+    assert config.model.context_size == 5 and config.model.down_dims == (32, 64)
+
+
+def test_a_model_key_given_twice_must_agree():
+    assert config_from_dict(_minimal(context_size=2, model={"context_size": 2})).model.context_size == 2
+    with pytest.raises(ConfigError, match="'context_size' is given at the top level"):
+        config_from_dict(_minimal(context_size=2, model={"context_size": 3}))
+
+
+def test_overrides_replace_values_and_reach_nested_and_model_keys(tmp_path):
+    path = _write(tmp_path, yaml.safe_dump(_minimal(model={"context_size": 3})))
+    config = load_config(
+        path, ["max_steps=2", "context_size=1", "checkpoint.keep=1", "datasets.recon.data_folder=/elsewhere"]
+    )
+    assert config.max_steps == 2 and config.model.context_size == 1 and config.checkpoint.keep == 1
+    assert config.datasets["recon"].data_folder == "/elsewhere"
+    with pytest.raises(ConfigError, match="key=value"):
+        load_config(path, ["max_steps"])
+    with pytest.raises(ConfigError, match="did you mean 'max_steps'"):
+        load_config(path, ["max_step=2"])
+
+
+def test_to_dict_round_trips_through_json():
+    config = load_config(CONFIG_DIR / "dcling_small.yaml")
+    again = config_from_dict(json.loads(json.dumps(config.to_dict())))
+    assert again == config
+    assert isinstance(again.model.down_dims, tuple)
+
+
+def test_schedule_and_eval_intervals_are_counted_in_steps():
+    config = config_from_dict(_minimal(epochs=3, warmup_epochs=0.5, eval_freq=2))
+    assert config.schedule_steps(10) == (30, 5)
+    assert config.eval_interval_steps(10) == 20
+    short = config_from_dict(_minimal(max_steps=7, warmup=False, eval_every_steps=3))
+    assert short.schedule_steps(10) == (7, 0)
+    assert short.eval_interval_steps(10) == 3
+    with pytest.raises(ConfigError, match="batches per epoch"):
+        config.schedule_steps(0)
+
+
+def test_dataset_entries_become_the_data_rooms_dataset_specs(tmp_path):
+    spec_fields = {f.name for f in dataclasses.fields(DatasetSpec)} - {"name"}
+    config_fields = {f.name for f in dataclasses.fields(DatasetConfig)}
+    assert {"train_split" if k == "train" else "test_split" if k == "test" else k for k in config_fields} == spec_fields
+
+    data_config = tmp_path / "data_config.yaml"
+    data_config.write_text("go_stanford: {metric_waypoint_spacing: 0.12}\naction_stats: {min: [-1, -2], max: [3, 2]}\n")
+    values = _minimal(data_config=str(data_config))
+    values["datasets"]["go_stanford"] = {"data_folder": "g", "train": "gt", "end_slack": 2, "weight": 2.0}
+    config = config_from_dict(values)
+    recon, go = config.dataset_specs()
+    assert (recon.name, recon.train_split, recon.metric_waypoint_spacing) == ("recon", "splits/train", 0.25)
+    assert (go.name, go.test_split, go.metric_waypoint_spacing, go.end_slack, go.weight) == ("go_stanford", None, 0.12, 2, 2.0)
+    assert config.action_stats().min.tolist() == [-1.0, -2.0]
+    assert config_from_dict(_minimal()).action_stats().max.tolist() == [5.0, 4.0]
+
+
+def test_a_train_config_can_be_built_directly_and_is_checked():
+    config = TrainConfig(method="nomad_ft", datasets={"r": DatasetConfig(data_folder="x", train="t")})
+    assert config.lr == 2.5e-5 and config.weight_decay == 0.01
+    with pytest.raises(ConfigError, match="final_lr"):
+        TrainConfig(method="nomad_ft", datasets=config.datasets, final_lr=1.0)
