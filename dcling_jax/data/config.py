@@ -24,33 +24,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import numpy as np
 import yaml
 
-DEFAULT_ACTION_MIN = (-2.5, -4.0)
-DEFAULT_ACTION_MAX = (5.0, 4.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class ActionStats:
-    """Bounds of the (dx, dy) waypoint deltas used to normalise actions to [-1, 1]; float32 (2,) each."""
-
-    min: np.ndarray = dataclasses.field(default_factory=lambda: np.array(DEFAULT_ACTION_MIN, np.float32))
-    max: np.ndarray = dataclasses.field(default_factory=lambda: np.array(DEFAULT_ACTION_MAX, np.float32))
-
-    def __post_init__(self):
-        object.__setattr__(self, "min", np.asarray(self.min, np.float32))
-        object.__setattr__(self, "max", np.asarray(self.max, np.float32))
-        if self.min.shape != (2,) or self.max.shape != (2,) or not np.all(self.max > self.min):
-            raise ValueError(f"action_stats needs min and max of length 2 with max > min, got {self.min} / {self.max}")
-
-    def to_dict(self) -> dict:
-        return {"min": self.min.tolist(), "max": self.max.tolist()}
-
-    @classmethod
-    def from_dict(cls, values: dict) -> "ActionStats":
-        return cls(min=values["min"], max=values["max"])
-
+from dcling_jax.actions import ActionStats
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:

@@ -135,7 +135,7 @@ def generate_dataset(
 ) -> Path:
     """Write `n_trajectories` demonstrations of `domain` with depth, the splits and data_config.yaml. Returns the
     dataset folder (out_dir/sim_<domain>)."""
-    from dcling_jax.data.config import DEFAULT_ACTION_MAX, DEFAULT_ACTION_MIN
+    from dcling_jax.actions import NOMAD_ACTION_STATS
     from dcling_jax.data.format import make_split, write_trajectory
 
     out_dir = Path(out_dir)
@@ -158,7 +158,7 @@ def generate_dataset(
             "observed_delta_min": [float(v) for v in d.min(axis=0)],
             "observed_delta_max": [float(v) for v in d.max(axis=0)],
         },
-        "action_stats": {"min": list(DEFAULT_ACTION_MIN), "max": list(DEFAULT_ACTION_MAX)},
+        "action_stats": NOMAD_ACTION_STATS.to_dict(),
     }
     (out_dir / "data_config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     return data_folder

@@ -38,7 +38,8 @@ from pathlib import Path
 
 import yaml
 
-from dcling_jax.data.config import ActionStats, DatasetSpec, dataset_specs, load_data_config
+from dcling_jax.actions import ActionStats
+from dcling_jax.data.config import DatasetSpec, dataset_specs, load_data_config
 from dcling_jax.models.config import NomadConfig
 
 METHODS = ("nomad", "nomad_ft", "nomad_ef", "dcling", "dcling_rgb")

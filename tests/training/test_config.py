@@ -167,8 +167,8 @@ def test_dataset_entries_become_the_data_rooms_dataset_specs(tmp_path):
     recon, go = config.dataset_specs()
     assert (recon.name, recon.train_split, recon.metric_waypoint_spacing) == ("recon", "splits/train", 0.25)
     assert (go.name, go.test_split, go.metric_waypoint_spacing, go.end_slack, go.weight) == ("go_stanford", None, 0.12, 2, 2.0)
-    assert config.action_stats().min.tolist() == [-1.0, -2.0]
-    assert config_from_dict(_minimal()).action_stats().max.tolist() == [5.0, 4.0]
+    assert config.action_stats().min == (-1.0, -2.0)
+    assert config_from_dict(_minimal()).action_stats().max == (5.0, 4.0)
 
 
 def test_a_train_config_can_be_built_directly_and_is_checked():

@@ -1,0 +1,67 @@
+"""`dcling train --config CONFIG.yaml [--init CKPT_OR_PTH] [--workdir DIR] [--set key=value ...]`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+
+def add_commands(subparsers) -> None:
+    p = subparsers.add_parser(
+        "train",
+        help="train or fine-tune a method (resumes a work directory that holds checkpoints)",
+        description="Train a method from a YAML config. A work directory that already holds checkpoints is "
+        "resumed from the newest good one. Several processes (hosts) join with --coordinator / --num-processes / "
+        "--process-id, the DCLING_COORDINATOR / DCLING_NUM_PROCESSES / DCLING_PROCESS_ID variables, or a "
+        "SLURM allocation with several tasks.",
+    )
+    p.add_argument("--config", required=True, type=Path, help="experiments/configs/<method>.yaml or your own")
+    p.add_argument("--init", type=Path, help="pre-trained NoMaD: nomad.pth, a model checkpoint, or a nomad/nomad_ft run")
+    p.add_argument("--workdir", type=Path, help="run directory (default runs/<run_name or config name>)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, dotted for nested keys (repeatable)")
+    p.add_argument("--coordinator", help="HOST:PORT of process 0, for multi-host runs")
+    p.add_argument("--num-processes", type=int)
+    p.add_argument("--process-id", type=int)
+    p.set_defaults(func=run_train)
+
+
+def load_init(path: Path, model_config) -> dict:
+    """Pre-trained NoMaD parameters from a .pth, a model checkpoint or a nomad/nomad_ft training run."""
+    if path.suffix in (".pth", ".pt"):
+        from convert.torch_nomad import load_state_dict, state_dict_to_params
+
+        params, _ = state_dict_to_params(load_state_dict(path), model_config, source=str(path))
+        return params
+    from dcling_jax.navigation.policy import load_nomad_params
+
+    params, config = load_nomad_params(path)
+    if config != model_config:
+        raise ValueError(
+            f"--init {path} holds a NoMaD with model config {config.to_dict()}, but this run's config asks for "
+            f"{model_config.to_dict()}; make the run's model keys match the checkpoint"
+        )
+    return params
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from convert.torch_nomad import ConversionError
+    from dcling_jax.data.format import DatasetError, InvalidDatasetError
+    from dcling_jax.training import distributed
+    from dcling_jax.training.config import ConfigError, load_config
+    from dcling_jax.training.fit import NonFiniteLossError, fit
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        distributed.initialize(distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id))
+        config = load_config(args.config, args.overrides)
+        workdir = args.workdir or Path("runs") / (config.run_name or args.config.stem)
+        nomad_params = load_init(args.init, config.model) if args.init else None
+        result = fit(config, workdir, nomad_params)
+    except (ConfigError, ConversionError, InvalidDatasetError, DatasetError, NonFiniteLossError, FileNotFoundError, ValueError) as err:
+        print(f"dcling train: {err}", file=sys.stderr)
+        return 2
+    print(f"finished at step {result.step}; checkpoints in {workdir / 'checkpoints'}")
+    return 0
