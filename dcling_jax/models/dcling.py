@@ -13,6 +13,11 @@ Every Z (`zero_proj_*`) has zero weight and bias, so at initialisation the outpu
 The frozen `rgb` branch always runs in inference mode (no dropout or drop-connect); only the depth copy
 trains with them. Inputs as NoMaD (`models/nomad.py`) plus obs_depth (B, T, H, W) in [0, 1] (metres over the
 configured maximum range, 0 = no reading). The context is a dict {"rgb": c, "depth": c'}.
+
+At full size (B0 encoders, encoding_size 256) `rgb` holds 15,697,915 frozen parameters and the rest 16,157,865
+trainable ones: the depth copy 15,680,410 (NoMaD without the distance head, which the copy never runs),
+`rgbd_input` 15 (12 for the RGB-only copy) and the zero projections 477,440 (Z_0 and Z_d 65,792 each, the
+twelve Z_l 345,856).
 """
 
 from __future__ import annotations

@@ -7,6 +7,10 @@ and projected back to `encoding_size` by `fusion_proj` (a 1x1 projection; no res
 transformer, U-Net and distance head are NoMaD's. Everything is trainable.
 
 Inputs as NoMaD (`models/nomad.py`) plus obs_depth (B, T, H, W) in [0, 1]. The context is (B, encoding_size).
+
+At full size (B0 encoders, encoding_size 256) the model has 20,164,151 parameters: NoMaD's 15,697,915, the
+depth EfficientNet-B0 with a 1-channel stem 4,006,972, compress_depth_enc 1280 -> 256 (327,936) and fusion_proj
+512 -> 256 (131,328).
 """
 
 from __future__ import annotations

@@ -103,7 +103,10 @@ def load_nomad_params(ckpt_dir: str | Path) -> tuple[dict, NomadConfig]:
 
 
 class Policy:
-    """A jitted sampler over one checkpoint's parameters. See the module docstring for shapes and units."""
+    """A jitted sampler over one checkpoint's parameters. See the module docstring for shapes and units.
+
+    The compiled functions are module-level and keyed on (method, config, action stats) and the input shapes,
+    so policies of the same architecture share them."""
 
     def __init__(
         self,
@@ -118,11 +121,7 @@ class Policy:
         self.params = jax.device_put(params)
         self.action_stats = action_stats
         self.max_depth_m = max_depth_m
-        self.schedule = diffusion.ddpm_schedule(config.num_diffusion_iters)
-        self._encode_goals = jax.jit(self._encode_fn)
-        self._sample_actions = jax.jit(self._sample_actions_fn, static_argnames="num_samples")
-        self._sample = jax.jit(self._sample_fn, static_argnames="num_samples")
-        self._rollout = jax.jit(self._rollout_fn)
+        self._static = {"method": method, "config": config, "stats": action_stats}
 
     @classmethod
     def from_checkpoint(cls, ckpt_dir: str | Path) -> Policy:
@@ -133,24 +132,27 @@ class Policy:
     def needs_depth(self) -> bool:
         return self.method.needs_depth
 
-    # ---- public entry points (uint8 frames) -------------------------------------------------------------
-
     def encode_goals(self, obs_frames, obs_depth, goal_images):
         """-> (context pytree with leading G, distances (G,) frames); the goals are not masked."""
         obs, goals, depth = self._prepare(obs_frames, goal_images, obs_depth)
         mask = jnp.zeros(len(goals), jnp.int32)
-        return self._encode_goals(self.params, obs, goals, mask, depth)
+        return _encode_jit(self.params, obs, goals, mask, depth, method=self.method, config=self.config)
 
     def sample_actions(self, context, num_samples: int, key: jax.Array) -> jax.Array:
         """context with leading G -> waypoints (G, num_samples, 8, 2) spacing units, noise drawn from `key`."""
-        return self._sample_actions(self.params, context, key, num_samples=num_samples)
+        return _sample_actions_jit(self.params, context, key, num_samples=num_samples, **self._static)
 
     def sample(self, obs_frames, goal_images, goal_mask, num_samples: int, key: jax.Array, obs_depth=None):
-        """Encode every goal, predict its distance and sample `num_samples` trajectories for it, in one call.
+        """Encode every goal, predict its distance and sample `num_samples` trajectories for it, in one
+        compiled call. Exploration: goal_mask all 1 (the goal images are then ignored).
         -> (waypoints (G, num_samples, 8, 2), distances (G,))."""
         obs, goals, depth = self._prepare(obs_frames, goal_images, obs_depth)
-        mask = self._check_mask(goal_mask, len(goals))
-        return self._sample(self.params, obs, goals, mask, depth, key, num_samples=num_samples)
+        mask = _check_mask(goal_mask, len(goals))
+        return _sample_jit(self.params, obs, goals, mask, depth, key, num_samples=num_samples, **self._static)
+
+    def sampling_noise(self, key: jax.Array, num_goals: int, num_samples: int) -> tuple[jax.Array, jax.Array]:
+        """The (init_noise (G, S, 8, 2), step_noises (steps, G, S, 8, 2)) that `sample` draws from `key`."""
+        return _noise(key, self.config, num_goals, num_samples)
 
     def rollout(self, obs, goals, goal_mask, init_noise, step_noises, obs_depth=None) -> dict:
         """The path of `sample` below the uint8 front end, with explicit noise, for parity checks.
@@ -159,27 +161,27 @@ class Policy:
         init_noise (G, S, 8, 2) and step_noises (num_diffusion_iters, G, S, 8, 2) standard normal.
         -> dict: context, distances (G,), noise_pred / pred_x0 / trajectory (steps, G, S, 8, 2),
         naction (G, S, 8, 2) normalised deltas, waypoints (G, S, 8, 2) spacing units."""
-        mask = self._check_mask(goal_mask, len(goals))
+        mask = _check_mask(goal_mask, len(goals))
         depth = None if obs_depth is None else jnp.asarray(obs_depth, jnp.float32)
         self._check_depth(depth)
-        return self._rollout(self.params, jnp.asarray(obs), jnp.asarray(goals), mask, depth, init_noise, step_noises)
+        args = (self.params, jnp.asarray(obs), jnp.asarray(goals), mask, depth, init_noise, step_noises)
+        return _rollout_jit(*args, **self._static)
 
     def serving_function(self, num_samples: int):
         """A pure function with the parameters closed over (constants when traced), for `jax.export`:
         (obs_frames uint8 (T, H, W, 3), goal_images uint8 (G, H, W, 3), goal_mask int32 (G,), key_data uint32
         (2,)[, obs_depth float32 (T, H, W)]) -> (waypoints (G, num_samples, 8, 2), distances (G,)). Frames must
         already be at the model's image size."""
-        params = self.params
+        params, static = self.params, self._static
 
         def serve(obs_frames, goal_images, goal_mask, key_data, obs_depth=None):
             key = jax.random.wrap_key_data(key_data)
-            return self._sample_fn(params, obs_frames, goal_images, goal_mask, obs_depth, key, num_samples)
+            return _sample_fn(params, obs_frames, goal_images, goal_mask, obs_depth, key, num_samples, **static)
 
         return serve
 
-    # ---- host-side input checks and resizing -----------------------------------------------------------
-
     def _prepare(self, obs_frames, goal_images, obs_depth):
+        """Host-side checks and deployment resizing -> (obs uint8 (T, h, w, 3), goals uint8, depth or None)."""
         obs = self._frames(obs_frames, "obs_frames")
         if len(obs) != self.config.num_obs_frames:
             raise ValueError(f"obs_frames must hold {self.config.num_obs_frames} frames (context + current), got {len(obs)}")
@@ -209,70 +211,84 @@ class Policy:
         if not self.needs_depth and depth is not None:
             raise ValueError(f"method {self.method.name} reads no depth: pass obs_depth=None")
 
-    @staticmethod
-    def _check_mask(goal_mask, num_goals: int) -> jax.Array:
-        mask = jnp.asarray(goal_mask).astype(jnp.int32).reshape(-1)
-        if mask.shape != (num_goals,):
-            raise ValueError(f"goal_mask must have one entry per goal ({num_goals}), got shape {np.shape(goal_mask)}")
-        return mask
 
-    # ---- traced functions --------------------------------------------------------------------------------
+def _check_mask(goal_mask, num_goals: int) -> jax.Array:
+    mask = jnp.asarray(goal_mask).astype(jnp.int32).reshape(-1)
+    if mask.shape != (num_goals,):
+        raise ValueError(f"goal_mask must have one entry per goal ({num_goals}), got shape {np.shape(goal_mask)}")
+    return mask
 
-    def _encode_fn(self, params, obs, goals, goal_mask, obs_depth):
-        """obs (T, H, W, 3), goals (G, H, W, 3): uint8 or normalised float -> (context, distances (G,))."""
-        if obs.dtype == jnp.uint8:
-            obs, goals = imagenet_normalize(obs), imagenet_normalize(goals)
-        g = goals.shape[0]
-        obs = jnp.broadcast_to(obs[None], (g,) + obs.shape)
-        if obs_depth is not None:
-            obs_depth = jnp.broadcast_to(obs_depth[None], (g,) + obs_depth.shape)
-        context = self.method.encode(self.config, params, obs, goals, goal_mask, obs_depth)
-        distances = self.method.predict_distance(self.config, params, context)[:, 0]
-        return context, distances
 
-    def _denoise(self, params, context, init_noise, step_noises) -> diffusion.SampleResult:
-        """context (G, ...), noise (G, S, 8, 2) and (steps, G, S, 8, 2) -> SampleResult over G * S rows."""
-        g, s = init_noise.shape[:2]
-        flat_context = jax.tree.map(lambda c: jnp.repeat(c, s, axis=0), context)
+# ---- traced functions: (method, config, stats) are static ------------------------------------------------
 
-        def denoise_fn(x, t):
-            return self.method.predict_noise(self.config, params, x, t, flat_context)
 
-        flat_init = init_noise.reshape((g * s,) + init_noise.shape[2:])
-        flat_steps = step_noises.reshape(step_noises.shape[:1] + flat_init.shape)
-        return diffusion.sample(self.schedule, denoise_fn, flat_init, flat_steps)
+def _encode_fn(params, obs, goals, goal_mask, obs_depth, method, config):
+    """obs (T, H, W, 3), goals (G, H, W, 3): uint8 or normalised float -> (context, distances (G,))."""
+    if obs.dtype == jnp.uint8:
+        obs, goals = imagenet_normalize(obs), imagenet_normalize(goals)
+    g = goals.shape[0]
+    obs = jnp.broadcast_to(obs[None], (g,) + obs.shape)
+    if obs_depth is not None:
+        obs_depth = jnp.broadcast_to(obs_depth[None], (g,) + obs_depth.shape)
+    context = method.encode(config, params, obs, goals, goal_mask, obs_depth)
+    distances = method.predict_distance(config, params, context)[:, 0]
+    return context, distances
 
-    def _noise(self, key, num_goals: int, num_samples: int):
-        shape = (num_goals, num_samples, self.config.len_traj_pred, 2)
-        return diffusion.sampling_noise(key, self.schedule, shape)
 
-    def _waypoints(self, naction, num_goals: int) -> jax.Array:
-        return get_action(naction, self.action_stats).reshape((num_goals, -1) + naction.shape[1:])
+def _denoise(params, context, init_noise, step_noises, method, config) -> diffusion.SampleResult:
+    """context (G, ...), noise (G, S, 8, 2) and (steps, G, S, 8, 2) -> SampleResult over G * S rows, goal-major."""
+    g, s = init_noise.shape[:2]
+    flat_context = jax.tree.map(lambda c: jnp.repeat(c, s, axis=0), context)
 
-    def _sample_actions_fn(self, params, context, key, num_samples):
-        g = jax.tree.leaves(context)[0].shape[0]
-        result = self._denoise(params, context, *self._noise(key, g, num_samples))
-        return self._waypoints(result.actions, g)
+    def denoise_fn(x, t):
+        return method.predict_noise(config, params, x, t, flat_context)
 
-    def _sample_fn(self, params, obs, goals, goal_mask, obs_depth, key, num_samples):
-        context, distances = self._encode_fn(params, obs, goals, goal_mask, obs_depth)
-        return self._sample_actions_fn(params, context, key, num_samples), distances
+    flat_init = init_noise.reshape((g * s,) + init_noise.shape[2:])
+    flat_steps = step_noises.reshape(step_noises.shape[:1] + flat_init.shape)
+    return diffusion.sample(diffusion.ddpm_schedule(config.num_diffusion_iters), denoise_fn, flat_init, flat_steps)
 
-    def _rollout_fn(self, params, obs, goals, goal_mask, obs_depth, init_noise, step_noises):
-        g = goals.shape[0]
-        context, distances = self._encode_fn(params, obs, goals, goal_mask, obs_depth)
-        result = self._denoise(params, context, init_noise, step_noises)
 
-        def per_goal(x):  # (steps, G * S, 8, 2) -> (steps, G, S, 8, 2)
-            return x.reshape(x.shape[:1] + (g, -1) + x.shape[2:])
+def _noise(key, config, num_goals: int, num_samples: int):
+    shape = (num_goals, num_samples, config.len_traj_pred, 2)
+    return diffusion.sampling_noise(key, diffusion.ddpm_schedule(config.num_diffusion_iters), shape)
 
-        return {
-            "context": context,
-            "distances": distances,
-            "noise_pred": per_goal(result.noise_pred),
-            "pred_x0": per_goal(result.pred_x0),
-            "trajectory": per_goal(result.trajectory),
-            "naction": result.actions.reshape((g, -1) + result.actions.shape[1:]),
-            "waypoints": self._waypoints(result.actions, g),
-        }
 
+def _waypoints(naction, num_goals: int, stats) -> jax.Array:
+    return get_action(naction, stats).reshape((num_goals, -1) + naction.shape[1:])
+
+
+def _sample_actions_fn(params, context, key, num_samples, method, config, stats):
+    g = jax.tree.leaves(context)[0].shape[0]
+    result = _denoise(params, context, *_noise(key, config, g, num_samples), method, config)
+    return _waypoints(result.actions, g, stats)
+
+
+def _sample_fn(params, obs, goals, goal_mask, obs_depth, key, num_samples, method, config, stats):
+    context, distances = _encode_fn(params, obs, goals, goal_mask, obs_depth, method, config)
+    return _sample_actions_fn(params, context, key, num_samples, method, config, stats), distances
+
+
+def _rollout_fn(params, obs, goals, goal_mask, obs_depth, init_noise, step_noises, method, config, stats):
+    g = goals.shape[0]
+    context, distances = _encode_fn(params, obs, goals, goal_mask, obs_depth, method, config)
+    result = _denoise(params, context, init_noise, step_noises, method, config)
+
+    def per_goal(x):  # (steps, G * S, 8, 2) -> (steps, G, S, 8, 2)
+        return x.reshape(x.shape[:1] + (g, -1) + x.shape[2:])
+
+    return {
+        "context": context,
+        "distances": distances,
+        "noise_pred": per_goal(result.noise_pred),
+        "pred_x0": per_goal(result.pred_x0),
+        "trajectory": per_goal(result.trajectory),
+        "naction": result.actions.reshape((g, -1) + result.actions.shape[1:]),
+        "waypoints": _waypoints(result.actions, g, stats),
+    }
+
+
+_STATIC = ("method", "config", "stats")
+_encode_jit = jax.jit(_encode_fn, static_argnames=("method", "config"))
+_sample_actions_jit = jax.jit(_sample_actions_fn, static_argnames=("num_samples",) + _STATIC)
+_sample_jit = jax.jit(_sample_fn, static_argnames=("num_samples",) + _STATIC)
+_rollout_jit = jax.jit(_rollout_fn, static_argnames=_STATIC)

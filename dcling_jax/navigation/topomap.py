@@ -13,6 +13,10 @@ closest to, using the policy's predicted temporal distances (in frames):
    `waypoint_index`, scaled from spacing units to metres by max_v / frame_rate;
 5. `reached_goal = (closest == goal_node)`.
 
+With `fixed_window` (the default) the goal batch is padded to 2 * radius + 2 images by repeating the window's
+last node, and the padded distances are dropped: the policy then always sees the same shapes and compiles once,
+instead of stalling to compile each new window size (near the start and the end of a route).
+
 The policy interface (`dcling_jax.navigation.policy.Policy` provides it):
 - `encode_goals(obs_frames=uint8 (T, H, W, 3), obs_depth=float32 (T, H, W) in [0, 1] or None,
   goal_images=uint8 (G, H, W, 3)) -> (context, distances (G,))`, the context an opaque pytree whose every
@@ -85,6 +89,7 @@ class Navigator:
         frame_rate: float = 4,
         goal_node: int = -1,
         seed: int = 0,
+        fixed_window: bool = True,
     ):
         topomap_images = np.asarray(topomap_images)
         if topomap_images.ndim != 4 or topomap_images.shape[-1] != 3 or topomap_images.dtype != np.uint8:
@@ -103,6 +108,7 @@ class Navigator:
         self.metres_per_unit = deployment_metres_per_unit(max_v, frame_rate)
         self.goal_node = num_nodes - 1 if goal_node == -1 else goal_node
         self.closest_node = 0
+        self.fixed_window = fixed_window
         self._key = jax.random.key(seed)
 
     def _next_key(self) -> jax.Array:
@@ -116,10 +122,13 @@ class Navigator:
         """One goal-directed tick. obs_frames uint8 (T, H, W, 3), oldest first; obs_depth float32 (T, H, W) in
         [0, 1] (depth / max_depth_m) for policies that read depth, else None."""
         start, end = goal_window(self.closest_node, self.radius, self.goal_node)
-        context, distances = self.policy.encode_goals(
-            obs_frames=obs_frames, obs_depth=obs_depth, goal_images=self.topomap_images[start : end + 1]
-        )
-        distances = np.asarray(distances, np.float32).reshape(-1)
+        goal_images = self.topomap_images[start : end + 1]
+        num_goals = len(goal_images)
+        if self.fixed_window:
+            pad = 2 * self.radius + 2 - num_goals
+            goal_images = np.concatenate([goal_images, np.repeat(goal_images[-1:], pad, axis=0)])
+        context, distances = self.policy.encode_goals(obs_frames=obs_frames, obs_depth=obs_depth, goal_images=goal_images)
+        distances = np.asarray(distances, np.float32).reshape(-1)[:num_goals]
         self.closest_node = localize(distances, start)
         sg_idx = choose_subgoal(distances, self.close_threshold)
         subgoal_context = jax.tree.map(lambda leaf: leaf[sg_idx : sg_idx + 1], context)

@@ -39,6 +39,13 @@ def _output_hw(padded_hw: tuple[int, int], kernel_hw: tuple[int, int], stride: i
 
 def _depthwise_forward(x, kernel, stride, padding):
     kh, kw = kernel.shape[:2]
+    if min(min(padding[0]), min(padding[1])) < 0 or stride < 1:
+        raise ValueError(
+            f"depthwise_conv2d: padding {padding} and stride {stride} must be non-negative and positive; "
+            "crop the input instead of padding it negatively"
+        )
+    if x.shape[1] + sum(padding[0]) < kh or x.shape[2] + sum(padding[1]) < kw:
+        raise ValueError(f"depthwise_conv2d: kernel {kh}x{kw} is larger than the padded input {x.shape}")
     xp = _pad_hw(x, padding)
     out_h, out_w = _output_hw(xp.shape[1:3], (kh, kw), stride)
     w = kernel[:, :, 0, :]

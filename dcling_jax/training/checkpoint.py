@@ -4,7 +4,8 @@ Layout of `<directory>/<step>/`, each a separate orbax item:
 - `state`: the train-state pytree (trainable parameters, EMA, optimiser state, step, RNG key; whatever the
   caller's state holds), exactly as passed.
 - `frozen`: the frozen parameter pytree. It is written into every checkpoint (a few tens of MB for the
-  full-size NoMaD) so that each checkpoint stands alone and `keep` can delete any of them.
+  full-size NoMaD) so that each checkpoint stands alone and `keep` can delete any of them. A method with
+  nothing frozen (FT, EF) has no `frozen` item (orbax refuses an empty tree); it restores as `{}`.
 - `data`: the grain iterator state (one JSON file per process), when an iterator is given.
 - `metadata`: JSON with `method`, `config` (`TrainConfig.to_dict()`), `model` (the `NomadConfig`) and
   `action_stats`, enough to build a policy from the checkpoint alone (see `checkpoint_metadata`).
@@ -96,11 +97,9 @@ class Checkpointer:
         step = int(step)
         if step in self._manager.all_steps() or not (force or step % self.save_every_steps == 0):
             return False
-        items = {
-            "state": ocp.args.StandardSave(state),
-            "frozen": ocp.args.StandardSave(frozen),
-            "metadata": ocp.args.JsonSave(self.metadata),
-        }
+        items = {"state": ocp.args.StandardSave(state), "metadata": ocp.args.JsonSave(self.metadata)}
+        if jax.tree.leaves(frozen):
+            items["frozen"] = ocp.args.StandardSave(frozen)
         if data_iterator is not None:
             items["data"] = CheckpointSave(data_iterator)
         return self._manager.save(step, args=ocp.args.Composite(**items), force=True)
@@ -124,7 +123,8 @@ class Checkpointer:
                 damaged.append((step, reason))
                 continue
             self._set_aside(damaged)
-            return Restored(step, restored.state, restored.frozen, dict(restored.metadata), damaged)
+            frozen_restored = restored.frozen if "frozen" in restored else {}
+            return Restored(step, restored.state, frozen_restored, dict(restored.metadata), damaged)
         if damaged:
             failures = "; ".join(f"step {step}: {reason}" for step, reason in damaged)
             raise RuntimeError(
@@ -134,11 +134,11 @@ class Checkpointer:
         return None
 
     def _restore(self, step: int, state, frozen, data_iterator):
-        items = {
-            "state": ocp.args.StandardRestore(_abstract(state)),
-            "frozen": ocp.args.StandardRestore(_abstract(frozen)),
-            "metadata": ocp.args.JsonRestore(),
-        }
+        items = {"state": ocp.args.StandardRestore(_abstract(state)), "metadata": ocp.args.JsonRestore()}
+        if (self.directory / str(step) / "frozen").is_dir():
+            items["frozen"] = ocp.args.StandardRestore(_abstract(frozen))
+        elif jax.tree.leaves(frozen):
+            raise FileNotFoundError(f"checkpoint {self.directory}/{step} has no 'frozen' item, but this run has frozen parameters")
         if data_iterator is not None:
             items["data"] = CheckpointRestore(data_iterator)
         return self._manager.restore(step, args=ocp.args.Composite(**items))

@@ -25,6 +25,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--coordinator", help="HOST:PORT of process 0, for multi-host runs")
     p.add_argument("--num-processes", type=int)
     p.add_argument("--process-id", type=int)
+    p.add_argument("--coordinator-timeout", type=int, default=300, metavar="SECONDS",
+                   help="how long the processes wait for each other to join (default 300)")
     p.set_defaults(func=run_train)
 
 
@@ -55,7 +57,8 @@ def run_train(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        distributed.initialize(distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id))
+        cluster = distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout)
+        distributed.initialize(cluster)
         config = load_config(args.config, args.overrides)
         workdir = args.workdir or Path("runs") / (config.run_name or args.config.stem)
         nomad_params = load_init(args.init, config.model) if args.init else None

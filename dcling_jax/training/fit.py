@@ -121,7 +121,8 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
     tick, tick_step = time.perf_counter(), start
     try:
         for step in range(start, total_steps):
-            batch = parallel.shard_batch(next(data_iter))
+            local_batch = next(data_iter)
+            batch = parallel.shard_batch(local_batch)
             state, step_metrics = steps.train_step(frozen, state, batch)
             done = step + 1
             log_now = bool(config.print_log_freq) and done % config.print_log_freq == 0
@@ -136,7 +137,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
                 writer.scalars(done, metrics, prefix="train/")
                 bar.set_postfix(loss=f"{metrics['loss']:.4f}")
             if config.image_log_freq and done % config.image_log_freq == 0:
-                _log_images(writer, sampler, state, frozen, method, batch, done, config)
+                _log_images(writer, sampler, state, frozen, method, batch, local_batch, done, config)
             if eval_interval and (done % eval_interval == 0 or done == total_steps):
                 _evaluate(writer, eval_batch, state, frozen, method, test_sets, done, config, parallel, steps_per_epoch)
             checkpointer.save(done, state, frozen, data_iter, force=done == total_steps)
@@ -157,14 +158,26 @@ def _check_finite(metrics: dict, step: int, checkpoints: Path) -> None:
         )
 
 
-def _log_images(writer, sampler, state, frozen, method, batch, step, config) -> None:
-    n = min(config.num_images_log, config.batch_size)
+def _log_images(writer, sampler, state, frozen, method, batch, local_batch, step, config) -> None:
+    """Sample the whole (global) batch on every process; process 0 draws the rows it loaded itself."""
     params = method.merge(frozen, state.ema)
-    mask = np.zeros(config.batch_size, np.int32)
+    rows = len(local_batch["actions"])
+    mask = jax.make_array_from_process_local_data(batch["actions"].sharding, np.zeros(rows, np.int32))
     waypoints, _ = sampler(params, batch, mask, jax.random.fold_in(jax.random.key(config.seed), step))
-    host = jax.device_get({"obs": batch["obs_frames"], "labels": batch["actions"]})
-    fig = waypoint_figure(host["obs"][:n, -1], np.asarray(jax.device_get(waypoints))[:n], host["labels"][:n])
+    if jax.process_index() != 0:
+        return
+    n = min(config.num_images_log, rows)
+    fig = waypoint_figure(local_batch["obs_frames"][:n, -1], _local_rows(waypoints)[:n], local_batch["actions"][:n])
     writer.image("train/waypoints", figure_image(fig), step)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def _local_rows(array: jax.Array) -> np.ndarray:
+    """The rows of a batch-sharded global array that this process's devices hold, in order."""
+    shards = {s.index[0].start or 0: np.asarray(s.data) for s in array.addressable_shards}
+    return np.concatenate([shards[start] for start in sorted(shards)])
 
 
 def _evaluate(writer, eval_batch, state, frozen, method, test_sets, step, config, parallel, steps_per_epoch) -> None:

@@ -74,6 +74,10 @@ def _images(rng, n, h=32, w=32):
     return rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8)
 
 
+# The tiny-model tests share shapes (2 goals, 2 samples; radius 0, so every window holds 2 nodes),
+# so that they share the compiled functions.
+
+
 def test_checkpoint_attributes_and_nomad_params(tiny_policy, tiny_nomad_checkpoint, tiny_dcling_checkpoint):
     assert tiny_policy.method.name == "nomad" and tiny_policy.config == TINY
     assert not tiny_policy.needs_depth and tiny_policy.max_depth_m == 10.0
@@ -90,18 +94,21 @@ def test_checkpoint_attributes_and_nomad_params(tiny_policy, tiny_nomad_checkpoi
 
 def test_sample_matches_the_uint8_front_end_and_explicit_noise(tiny_policy):
     rng = np.random.default_rng(0)
-    obs, goals = _images(rng, 4), _images(rng, 3)
-    mask = np.array([0, 1, 0])
+    obs, goals = _images(rng, 4), _images(rng, 2)
+    mask = np.array([0, 1])
     key = jax.random.key(7)
-    waypoints, distances = tiny_policy.sample(obs, goals, mask, 5, key)
-    assert waypoints.shape == (3, 5, 8, 2) and distances.shape == (3,)
-    init, steps = tiny_policy._noise(key, 3, 5)
+    waypoints, distances = tiny_policy.sample(obs, goals, mask, 2, key)
+    assert waypoints.shape == (2, 2, 8, 2) and distances.shape == (2,)
+    init, steps = tiny_policy.sampling_noise(key, 2, 2)
     out = tiny_policy.rollout(imagenet_normalize(obs), imagenet_normalize(goals), mask, init, steps)
-    np.testing.assert_allclose(waypoints, out["waypoints"], atol=1e-5)
+    # Normalising on the host or inside the compiled function rounds differently (~1e-7), amplified by the
+    # t = 9 step of the sampler.
+    np.testing.assert_allclose(waypoints, out["waypoints"], atol=1e-4)
     np.testing.assert_allclose(distances, out["distances"], atol=1e-5)
-    context, goal_distances = tiny_policy.encode_goals(obs_frames=obs, obs_depth=None, goal_images=goals)
-    np.testing.assert_allclose(goal_distances[[0, 2]], distances[[0, 2]], atol=1e-5)
-    assert not np.allclose(waypoints[0], waypoints[2])  # different goals, different noise rows
+    _, goal_distances = tiny_policy.encode_goals(obs_frames=obs, obs_depth=None, goal_images=goals)
+    np.testing.assert_allclose(goal_distances[0], distances[0], atol=1e-5)
+    assert not np.allclose(goal_distances[1], distances[1], atol=1e-5)  # goal 1 was masked in `sample`
+    assert not np.allclose(waypoints[0, 0], waypoints[0, 1])  # different noise per sample
 
 
 def test_frames_of_another_size_are_resized_without_crop(tiny_policy):
@@ -132,14 +139,14 @@ def test_bad_inputs_are_refused_with_the_reason(tiny_policy, tiny_dcling_checkpo
 
 def test_navigator_runs_a_route_with_a_real_policy(tiny_policy):
     rng = np.random.default_rng(3)
-    nav = Navigator(tiny_policy, _images(rng, 12, 24, 32), num_samples=4)
+    nav = Navigator(tiny_policy, _images(rng, 2, 24, 32), radius=0, num_samples=2)
     for _ in range(3):
         step = nav.step(_images(rng, 4, 24, 32))
-        assert step.waypoints.shape == (4, 8, 2) and np.all(np.isfinite(step.waypoints))
+        assert step.waypoints.shape == (2, 8, 2) and np.all(np.isfinite(step.waypoints))
         assert step.window_start <= step.closest_node <= step.subgoal_node < step.window_start + len(step.distances)
         np.testing.assert_allclose(step.waypoint, step.waypoints[0, 2] * 0.05, rtol=1e-6)
     explore = nav.explore_step(_images(rng, 4, 24, 32))
-    assert explore.waypoints.shape == (4, 8, 2) and np.all(np.isfinite(explore.waypoints))
+    assert explore.waypoints.shape == (2, 8, 2) and np.all(np.isfinite(explore.waypoints))
 
 
 def test_dcling_policy_reads_depth_through_the_navigator(tiny_dcling_checkpoint):
@@ -147,8 +154,8 @@ def test_dcling_policy_reads_depth_through_the_navigator(tiny_dcling_checkpoint)
     assert policy.needs_depth and policy.max_depth_m == 5.0
     assert set(policy.encode_goals(np.zeros((4, 32, 32, 3), np.uint8), np.zeros((4, 32, 32)), np.zeros((2, 32, 32, 3), np.uint8))[0]) == {"rgb", "depth"}
     rng = np.random.default_rng(4)
-    topomap, obs = _images(rng, 6), _images(rng, 4)
-    near, far = (Navigator(policy, topomap, seed=0).step(obs, np.full((4, 32, 32), d, np.float32)) for d in (0.1, 0.9))
+    topomap, obs = _images(rng, 2), _images(rng, 4)
+    near, far = (Navigator(policy, topomap, radius=0, num_samples=2, seed=0).step(obs, np.full((4, 32, 32), d, np.float32)) for d in (0.1, 0.9))
     assert not np.allclose(near.distances, far.distances)
     assert not np.allclose(near.waypoints, far.waypoints)
     assert np.all(np.isfinite(near.waypoints)) and np.all(np.isfinite(far.waypoints))
@@ -164,9 +171,32 @@ def test_controller_from_checkpoint_acts(tiny_nomad_checkpoint):
         pose: tuple
 
     rng = np.random.default_rng(5)
-    controller = NavigatorController.from_checkpoint(str(tiny_nomad_checkpoint), num_samples=2)
-    controller.reset([Frame(img, np.ones((24, 32), np.float32), (0, 0, 0)) for img in _images(rng, 5, 24, 32)])
+    controller = NavigatorController.from_checkpoint(str(tiny_nomad_checkpoint), radius=0, num_samples=2)
+    controller.reset([Frame(img, np.ones((24, 32), np.float32), (0, 0, 0)) for img in _images(rng, 2, 24, 32)])
     history = [Frame(img, np.ones((24, 32), np.float32), (0, 0, 0)) for img in _images(rng, 4, 24, 32)]
     waypoint = controller.act(history)
     assert waypoint.shape == (2,) and np.all(np.isfinite(waypoint))
     assert controller.last_info["waypoints"].shape == (2, 8, 2)
+
+
+def test_a_training_work_dir_loads_its_newest_ema_weights(tmp_path):
+    from tiny_checkpoints import random_params
+
+    from dcling_jax.methods import get_method
+    from dcling_jax.navigation.policy import read_checkpoint
+    from dcling_jax.training.checkpoint import Checkpointer
+
+    method = get_method("dcling")
+    frozen, trainable = method.split(random_params("dcling", TINY, seed=2))
+    metadata = {"method": "dcling", "config": {"max_depth_m": 7.0}, "model": TINY.to_dict(),
+                "action_stats": {"min": [-1.0, -2.0], "max": [3.0, 2.0]}}
+    with Checkpointer(tmp_path, save_every_steps=1, keep=2, metadata=metadata) as checkpointer:
+        for step in (1, 2):
+            ema = jax.tree.map(lambda x: x + step, trainable)
+            state = {"step": np.int32(step), "trainable": trainable, "ema": ema, "opt_state": {"count": np.zeros(1)}, "rng": np.zeros(2, np.uint32)}
+            checkpointer.save(step, state, frozen)
+    ckpt = read_checkpoint(tmp_path)
+    assert ckpt.method == "dcling" and ckpt.config == TINY and ckpt.max_depth_m == 7.0
+    assert ckpt.action_stats.min == (-1.0, -2.0) and ckpt.source.endswith("/2")
+    np.testing.assert_array_equal(ckpt.params["zero_proj_cond"]["kernel"], trainable["zero_proj_cond"]["kernel"] + 2)
+    np.testing.assert_array_equal(ckpt.params["rgb"]["dist_pred_net"]["network_0"]["kernel"], frozen["rgb"]["dist_pred_net"]["network_0"]["kernel"])

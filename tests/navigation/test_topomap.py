@@ -33,12 +33,14 @@ class ScriptedPolicy:
         self.positions = list(positions)
         self.offset = offset
         self.windows = []
+        self.batch_sizes = []
         self.depths = []
         self.sample_calls = []
 
     def encode_goals(self, obs_frames, obs_depth, goal_images):
         nodes = goal_images[:, 0, 0, 0].astype(np.float32)
-        self.windows.append(nodes.astype(int).tolist())
+        self.batch_sizes.append(len(nodes))
+        self.windows.append(list(dict.fromkeys(nodes.astype(int).tolist())))  # without the padding
         self.depths.append(obs_depth)
         position = self.positions.pop(0)
         return nodes[:, None].repeat(8, axis=1), np.abs(nodes - position) + self.offset
@@ -82,6 +84,13 @@ def test_window_clipped_at_start_and_end():
     assert nav.closest_node == 17
     nav.step(OBS)
     assert policy.windows[3] == list(range(13, 20))
+    assert policy.batch_sizes == [10] * 4  # every window padded to 2 * radius + 2 nodes
+
+
+def test_unpadded_windows_give_the_policy_only_the_window():
+    policy = ScriptedPolicy(positions=[0])
+    Navigator(policy, topomap(20), fixed_window=False).step(OBS)
+    assert policy.batch_sizes == [6]
 
 
 def test_advances_past_a_close_node_and_executes_first_sample_waypoint():

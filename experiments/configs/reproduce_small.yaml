@@ -1,0 +1,36 @@
+# experiments/reproduce.py --scale small: enough data and steps for the methods to learn, on a 2-core CPU.
+# The *_small.yaml model (EfficientNet-B0 at width 0.5 and depth 0.5, 64x64 inputs, a 2-layer transformer of
+# width 128), 40 trajectories per pre-training domain and 60 in the office at 96x72, pre-training for 1500 steps
+# and each fine-tuning for 600 steps at batch 32, the paper's 100 offline sequences per dataset, 3 trials per
+# closed-loop scenario.
+# Cost: planned for under 3 hours on a 2-core CPU (about 0.5 s per small-model step, D-CLING's two copies
+#       about twice that; closed-loop episodes at a few policy steps per second); not yet timed end to end.
+seed: 0
+image_size: [96, 72]
+trajectories:
+  pretrain: 40
+  office: 60
+pretrain:
+  config: nomad_pretrain_small.yaml
+  overrides: [max_steps=1500, num_workers=0, eval_every_steps=500, eval_max_batches=4, image_log_freq=500,
+              checkpoint.save_every_steps=250]
+finetune:
+  configs:
+    nomad_ft: nomad_ft_small.yaml
+    nomad_ef: nomad_ef_small.yaml
+    dcling_rgb: dcling_rgb_small.yaml
+    dcling: dcling_small.yaml
+  overrides: [max_steps=600, num_workers=0, eval_every_steps=200, eval_max_batches=4, image_log_freq=200,
+              checkpoint.save_every_steps=200]
+offline:
+  sequences: 100
+  num_samples: 1
+  batch_size: 20
+  ndtw_threshold_m: 0.5
+diversity:
+  samples: 20
+figure5:
+  sequences: 4
+closed_loop:
+  trials: 3
+  max_steps: null             # the scenario's own time limit

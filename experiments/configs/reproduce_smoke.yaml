@@ -1,0 +1,34 @@
+# experiments/reproduce.py --scale smoke: the whole pipeline end to end, as fast as it goes, to show it works.
+# The tiny model (the *_tiny.yaml configs), three trajectories per domain at 64x48, 6 optimiser steps per run,
+# 20 offline sequences per dataset, one short trial per closed-loop scenario. Its numbers mean nothing.
+# Cost: a few minutes on a 2-core CPU, mostly tracing and compiling the five training runs (see the report's
+#       timings.json); a rerun with the same --out skips every finished stage.
+seed: 0
+image_size: [64, 48]          # camera frames (width, height) of the datasets and of the closed-loop episodes
+trajectories:                 # demonstrations generated per domain (80% train, 20% test)
+  pretrain: 3
+  office: 3
+pretrain:
+  config: nomad_ft_tiny.yaml  # method nomad_ft from a random initialisation = NoMaD pre-training
+  overrides: [max_steps=6, print_log_freq=3, image_log_freq=0, eval_freq=0, eval_every_steps=0,
+              checkpoint.save_every_steps=1000]
+finetune:                     # one protocol: the four configs must agree on everything but method and run_name
+  configs:
+    nomad_ft: nomad_ft_tiny.yaml
+    nomad_ef: nomad_ef_tiny.yaml
+    dcling_rgb: dcling_rgb_tiny.yaml
+    dcling: dcling_tiny.yaml
+  overrides: [max_steps=6, print_log_freq=3, image_log_freq=0, eval_freq=0, eval_every_steps=0,
+              checkpoint.save_every_steps=1000]
+offline:
+  sequences: 20               # per dataset (the paper: 100)
+  num_samples: 1
+  batch_size: 20
+  ndtw_threshold_m: 0.5
+diversity:
+  samples: 20
+figure5:
+  sequences: 3                # office test sequences shown
+closed_loop:
+  trials: 1
+  max_steps: 6                # policy steps per trial

@@ -1,0 +1,387 @@
+"""Reproduce the paper's experiments in simulation, from one command.
+
+    python experiments/reproduce.py --scale {smoke,small,full} [--init nomad.pth] [--out DIR]
+
+Stages (one line each as they start and end; a marker file in DIR/.stages per finished stage, so a rerun with
+the same DIR skips what is done, and an interrupted training run resumes from its newest checkpoint):
+1. data/<domain>: simulated RGB-D demonstrations of the four pre-training domains and the office
+   (`sim.generate.generate_dataset`) in DIR/data/<domain>/.
+2. pretrain: NoMaD (method nomad_ft from a random initialisation) on the train splits of the pre-training mix,
+   in DIR/runs/pretrain. `--init` (a nomad.pth, a model checkpoint or a NoMaD training run whose architecture
+   is the scale's) replaces this stage.
+3. finetune/<method>: nomad_ft, nomad_ef, dcling_rgb, dcling from the pre-trained NoMaD on the office train
+   split, with one protocol (the scale's four configs may differ only in method and run name), each in
+   DIR/runs/<method>; the pre-training domains' test splits ride along as evaluation-only datasets.
+4. offline: the offline benchmark (`evaluation.offline`) of zero-shot NoMaD and the four fine-tuned models on the
+   office test split and on each pre-training test split: table2 (the paper's Table II layout).
+5. diversity: N samples of each model for the first office test sequence: diversity.png and its numbers.
+6. figure5: predicted waypoints against the ground truth for the four fine-tuned models (the paper's Figure 5).
+7. closed_loop/<model>/<scenario>: episodes (`sim.episodes.evaluate_scenario`) with the topological-map
+   navigator: every model on basic_obstacle, dynamic_corridor and long_range (Table I), D-CLING and its RGB-only
+   ablation on single_obstacle and multi_obstacle (Table III).
+8. tables: table1 and table3 from the episode summaries.
+
+Output in DIR (default experiments/results/<scale>): table{1,2,3}.md and .json, diversity.{png,md,json},
+figure5_waypoints.png, offline_predictions.npz, closed_loop/<model>/ (summaries and a top view per trial),
+runs/<name>/ (checkpoints, TensorBoard events and the run's config.yaml), configs/<name>.yaml (every training
+config as run), reproduce_config.yaml (the scale file and the arguments; a rerun with other settings into the
+same DIR is refused), timings.json (seconds per stage) and .jax_cache (XLA's persistent compilation cache).
+The scale files are experiments/configs/reproduce_<scale>.yaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+EXPERIMENTS = Path(__file__).resolve().parent
+CONFIGS = EXPERIMENTS / "configs"
+SCALES = ("smoke", "small", "full")
+FINETUNE_METHODS = ("nomad_ft", "nomad_ef", "dcling_rgb", "dcling")
+ZERO_SHOT = "nomad"
+MODELS = (ZERO_SHOT,) + FINETUNE_METHODS
+TITLES = {
+    "nomad": "NoMaD (zero-shot)",
+    "nomad_ft": "NoMaD-FT",
+    "nomad_ef": "NoMaD-EF",
+    "dcling_rgb": "D-CLING (RGB only)",
+    "dcling": "D-CLING (RGB-D)",
+}
+TABLE1_SCENARIOS = ("basic_obstacle", "dynamic_corridor", "long_range")
+TABLE3_SCENARIOS = ("single_obstacle", "multi_obstacle")
+TABLE3_MODELS = ("dcling_rgb", "dcling")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scale", choices=SCALES, required=True, help="experiments/configs/reproduce_<scale>.yaml")
+    p.add_argument("--init", type=Path, help="pre-trained NoMaD (nomad.pth, a model checkpoint or a NoMaD run); skips pre-training")
+    p.add_argument("--out", type=Path, help="results folder (default experiments/results/<scale>)")
+    return p.parse_args(argv)
+
+
+# ---- stages ----------------------------------------------------------------------------------------------
+
+
+class Stages:
+    """Runs named stages in order, one marker file per finished stage; prints one line per stage."""
+
+    def __init__(self, out: Path, names: list[str]):
+        self.markers = out / ".stages"
+        self.markers.mkdir(parents=True, exist_ok=True)
+        self.names = names
+        self.timings_path = out / "timings.json"
+        self.timings = json.loads(self.timings_path.read_text()) if self.timings_path.exists() else {}
+
+    def run(self, name: str, fn: Callable[[], None]) -> None:
+        i = self.names.index(name) + 1
+        prefix = f"[{i}/{len(self.names)}] {name}"
+        marker = self.markers / (name.replace("/", "__") + ".done")
+        if marker.exists():
+            print(f"{prefix}: finished earlier, skipped", flush=True)
+            return
+        print(f"{prefix} ...", flush=True)
+        start = time.perf_counter()
+        fn()
+        seconds = time.perf_counter() - start
+        self.timings[name] = round(seconds, 1)
+        self.timings_path.write_text(json.dumps(self.timings, indent=2))
+        marker.write_text(json.dumps({"seconds": seconds}))
+        print(f"{prefix}: done in {seconds:.0f} s", flush=True)
+
+
+# ---- configuration ---------------------------------------------------------------------------------------
+
+
+def load_scale(scale: str) -> dict:
+    return yaml.safe_load((CONFIGS / f"reproduce_{scale}.yaml").read_text())
+
+
+def check_settings(out: Path, settings: dict) -> None:
+    """Refuse to mix results of different settings in one folder."""
+    path = out / "reproduce_config.yaml"
+    if path.exists():
+        before = yaml.safe_load(path.read_text())
+        if before != settings:
+            raise SystemExit(
+                f"{out} holds results of other settings ({path}); pass another --out or delete that folder. "
+                f"Before: {before}; now: {settings}"
+            )
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        path.write_text(yaml.safe_dump(settings, sort_keys=False))
+
+
+def domain_block(data_dir: Path, domain: str, train: bool) -> tuple[str, dict]:
+    """(dataset name, nomad.yaml-style block) of a generated domain; the metric spacing from its data_config."""
+    from dcling_jax.data.config import load_data_config
+    from dcling_jax.sim.generate import dataset_name
+
+    folder = data_dir / domain
+    name = dataset_name(domain)
+    spacing = load_data_config(folder / "data_config.yaml").metric_waypoint_spacing[name]
+    block = {"data_folder": str(folder / name), "test": str(folder / "splits" / "test"), "metric_waypoint_spacing": spacing}
+    if train:
+        block["train"] = str(folder / "splits" / "train")
+    return name, block
+
+
+def train_config(config_file: str, overrides: list[str], run_name: str, datasets: dict, data_config: Path):
+    from dcling_jax.training.config import load_config
+
+    extra = [f"run_name={run_name}", f"datasets={json.dumps(datasets)}", f"data_config={json.dumps(str(data_config))}"]
+    return load_config(CONFIGS / config_file, list(overrides) + extra)
+
+
+def check_one_protocol(configs: dict) -> None:
+    """The fine-tuning configs may differ only in method and run_name."""
+    def protocol(cfg):
+        return {k: v for k, v in cfg.to_dict().items() if k not in ("method", "run_name")}
+
+    reference_method, reference = next(iter(configs.items()))
+    for method, cfg in configs.items():
+        if protocol(cfg) != protocol(reference):
+            diff = sorted(k for k in protocol(cfg) if protocol(cfg)[k] != protocol(reference)[k])
+            raise SystemExit(f"the fine-tuning configs of {reference_method} and {method} differ in {diff}; "
+                             "one protocol means the same settings for every method")
+
+
+def save_config(out: Path, name: str, cfg) -> None:
+    path = out / "configs" / f"{name}.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+
+
+# ---- tables and figures ----------------------------------------------------------------------------------
+
+
+def write_table(out: Path, name: str, markdown: str, data: dict) -> None:
+    (out / f"{name}.md").write_text(markdown)
+    (out / f"{name}.json").write_text(json.dumps(data, indent=2))
+
+
+def closed_loop_summary(out: Path, model: str, scenario: str) -> dict:
+    return json.loads((out / "closed_loop" / model / f"{scenario}_summary.json").read_text())
+
+
+def _interventions(summary: dict) -> str:
+    mean, (lo, hi) = summary["interventions_per_trial"]["mean"], summary["interventions_per_trial"]["ci95"]
+    return f"{mean:.2f}" if lo is None else f"{mean:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def table1(out: Path, trials: int) -> None:
+    header = "| model | basic_obstacle success | dynamic_corridor success | long_range interventions / trial (95% CI) |"
+    lines = ["# Table I: closed-loop navigation", "", header, "|---|---|---|---|"]
+    data = {}
+    for model in MODELS:
+        s = {scenario: closed_loop_summary(out, model, scenario) for scenario in TABLE1_SCENARIOS}
+        data[model] = s
+        lines.append(f"| {TITLES[model]} | {s['basic_obstacle']['success_rate']:.0%} | "
+                     f"{s['dynamic_corridor']['success_rate']:.0%} | {_interventions(s['long_range'])} |")
+    lines += ["", f"{trials} trial(s) per scenario and model; success = goal reached without collision or intervention."]
+    write_table(out, "table1", "\n".join(lines) + "\n", data)
+
+
+def table3(out: Path, trials: int) -> None:
+    header = "| model | single_obstacle success | single_obstacle interventions | multi_obstacle success | multi_obstacle interventions |"
+    lines = ["# Table III: RGB vs RGB-D conditioning", "", header, "|---|---|---|---|---|"]
+    data = {}
+    for model in TABLE3_MODELS:
+        s = {scenario: closed_loop_summary(out, model, scenario) for scenario in TABLE3_SCENARIOS}
+        data[model] = s
+        lines.append(f"| {TITLES[model]} | {s['single_obstacle']['success_rate']:.0%} | {_interventions(s['single_obstacle'])} | "
+                     f"{s['multi_obstacle']['success_rate']:.0%} | {_interventions(s['multi_obstacle'])} |")
+    lines += ["", f"{trials} trial(s) per scenario and model; interventions per trial with a 95% CI."]
+    write_table(out, "table3", "\n".join(lines) + "\n", data)
+
+
+def figure5(path: Path, predictions: dict, dataset: str, count: int) -> None:
+    """Top views of `count` sequences: the ground truth and each fine-tuned model's first sample (metres)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = predictions[f"{dataset}/labels_m"]
+    count = min(count, len(labels))
+    fig, axes = plt.subplots(1, count, figsize=(3.0 * count, 3.4), squeeze=False)
+    colours = dict(zip(FINETUNE_METHODS, ("tab:orange", "tab:purple", "tab:green", "tab:blue")))
+    for i, ax in enumerate(axes[0]):
+        ax.plot(-labels[i, :, 1], labels[i, :, 0], "k.-", lw=2, label="ground truth")
+        for method in FINETUNE_METHODS:
+            path_m = predictions[f"{dataset}/{method}"][i, 0]
+            ax.plot(-path_m[:, 1], path_m[:, 0], ".-", color=colours[method], lw=1.2, label=TITLES[method])
+        ax.plot([0], [0], "ko", ms=4)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"{dataset} test sequence {i}", fontsize=8)
+        ax.set_xlabel("-y (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+    axes[0, 0].set_ylabel("x forward (m)", fontsize=7)
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle("predicted waypoints (first sample) against the ground truth, top view", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---- the pipeline ----------------------------------------------------------------------------------------
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = (args.out or EXPERIMENTS / "results" / args.scale).absolute()
+    scale = load_scale(args.scale)
+    settings = {"scale": args.scale, "init": str(args.init.absolute()) if args.init else None, "config": scale}
+    check_settings(out, settings)
+
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(out / ".jax_cache"))
+
+    from dcling_jax.sim.generate import generate_dataset
+    from dcling_jax.sim.scenes import PRETRAIN_DOMAINS
+
+    seed = int(scale["seed"])
+    image_size = tuple(scale["image_size"])
+    data_dir, runs = out / "data", out / "runs"
+    domains = PRETRAIN_DOMAINS + ("office",)
+
+    names = [f"data/{d}" for d in domains] + ([] if args.init else ["pretrain"])
+    names += [f"finetune/{m}" for m in FINETUNE_METHODS] + ["offline", "diversity", "figure5"]
+    closed_loop_jobs = [(m, s) for m in MODELS for s in TABLE1_SCENARIOS] + [(m, s) for m in TABLE3_MODELS for s in TABLE3_SCENARIOS]
+    names += [f"closed_loop/{m}/{s}" for m, s in closed_loop_jobs]
+    stages = Stages(out, names)
+
+    for i, domain in enumerate(domains):
+        count = scale["trajectories"]["office" if domain == "office" else "pretrain"]
+        stages.run(f"data/{domain}", lambda d=domain, n=count, k=i: generate_dataset(d, n, seed + 1000 * k, data_dir / d, image_size))
+
+    pretrain_sets = dict(domain_block(data_dir, d, train=True) for d in PRETRAIN_DOMAINS)
+    pretrain_cfg = train_config(scale["pretrain"]["config"], scale["pretrain"]["overrides"], "pretrain", pretrain_sets,
+                                data_dir / PRETRAIN_DOMAINS[0] / "data_config.yaml")
+    model_cfg = pretrain_cfg.model
+    finetune_sets = dict([domain_block(data_dir, "office", train=True)] + [domain_block(data_dir, d, train=False) for d in PRETRAIN_DOMAINS])
+    finetune_cfgs = {
+        m: train_config(scale["finetune"]["configs"][m], scale["finetune"]["overrides"], m, finetune_sets,
+                        data_dir / "office" / "data_config.yaml")
+        for m in FINETUNE_METHODS
+    }
+    check_one_protocol(finetune_cfgs)
+    for m, cfg in finetune_cfgs.items():
+        if cfg.method != m or cfg.model != model_cfg:
+            raise SystemExit(f"{scale['finetune']['configs'][m]}: method {cfg.method!r} and its model must be {m!r} "
+                             f"and the pre-training model {model_cfg.to_dict()}")
+
+    from dcling_jax.training.commands import load_init
+    from dcling_jax.training.fit import fit
+
+    if args.init:
+        init_path = args.init
+    else:
+        save_config(out, "pretrain", pretrain_cfg)
+        stages.run("pretrain", lambda: fit(pretrain_cfg, runs / "pretrain"))
+        init_path = runs / "pretrain" / "checkpoints"
+    nomad_params = None
+    for m, cfg in finetune_cfgs.items():
+        save_config(out, m, cfg)
+
+        def finetune(cfg=cfg, m=m):
+            nonlocal nomad_params
+            if nomad_params is None:
+                nomad_params = load_init(init_path, model_cfg)
+            fit(cfg, runs / m, nomad_params)
+
+        stages.run(f"finetune/{m}", finetune)
+
+    policies = load_policies(init_path, model_cfg, finetune_cfgs[FINETUNE_METHODS[0]], runs)
+    specs = finetune_cfgs[FINETUNE_METHODS[0]].dataset_specs()
+    office = specs[0].name
+    stages.run("offline", lambda: offline_stage(out, policies, specs, scale["offline"], seed))
+    stages.run("diversity", lambda: diversity_stage(out, policies, specs[0], scale["offline"], scale["diversity"], seed))
+    stages.run("figure5", lambda: figure5(out / "figure5_waypoints.png", dict(np.load(out / "offline_predictions.npz")),
+                                          office, scale["figure5"]["sequences"]))
+
+    from dcling_jax.navigation.topomap import NavigatorController
+    from dcling_jax.sim.episodes import evaluate_scenario
+    from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ
+
+    loop = scale["closed_loop"]
+    for model, scenario in closed_loop_jobs:
+        def episodes(model=model, scenario=scenario):
+            # waypoints are in the datasets' spacing units: EXPERT_SPEED_M_S / RATE_HZ metres each
+            controller = NavigatorController(policies[model], max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ, seed=seed)
+            evaluate_scenario(scenario, controller, loop["trials"], seed, out / "closed_loop" / model, image_size, loop["max_steps"])
+
+        stages.run(f"closed_loop/{model}/{scenario}", episodes)
+
+    table1(out, loop["trials"])
+    table3(out, loop["trials"])
+    print(f"results in {out}: table1.md, table2.md, table3.md, diversity.png, figure5_waypoints.png", flush=True)
+    return 0
+
+
+def load_policies(init_path: Path, model_cfg, finetune_cfg, runs: Path) -> dict:
+    """Zero-shot NoMaD (the pre-trained model) and the four fine-tuned models, as navigation Policies."""
+    from dcling_jax.methods import get_method
+    from dcling_jax.navigation.policy import Policy
+    from dcling_jax.training.commands import load_init
+
+    # The network of zero-shot NoMaD is nomad_ft's (the methods differ only in what trains), so it shares the
+    # fine-tuned NoMaD's compiled functions.
+    zero_shot = Policy(get_method("nomad_ft"), model_cfg, load_init(init_path, model_cfg), finetune_cfg.action_stats(),
+                       finetune_cfg.max_depth_m)
+    return {ZERO_SHOT: zero_shot} | {m: Policy.from_checkpoint(runs / m / "checkpoints") for m in FINETUNE_METHODS}
+
+
+def offline_stage(out: Path, policies: dict, specs: list, settings: dict, seed: int) -> None:
+    from dcling_jax.evaluation import offline
+
+    results, predictions = offline.run_benchmark(
+        policies, specs, settings["sequences"], seed, settings["num_samples"], settings["ndtw_threshold_m"], settings["batch_size"]
+    )
+    results["models"] = {m: TITLES[m] for m in policies}
+    titles = {s.name: ("office (fine-tuning)" if i == 0 else s.name.removeprefix("sim_")) for i, s in enumerate(specs)}
+    markdown = "# Table II: offline waypoint accuracy\n\n" + offline.format_table(results, offline.TABLE_METRICS, titles, TITLES)
+    write_table(out, "table2", markdown, results)
+    np.savez_compressed(out / "offline_predictions.npz",
+                        **{f"{d}/{k}": v for d, arrays in predictions.items() for k, v in arrays.items()})
+
+
+def diversity_stage(out: Path, policies: dict, spec, offline_settings: dict, settings: dict, seed: int) -> None:
+    import jax
+
+    from dcling_jax.evaluation import diversity, offline
+
+    cfg = next(iter(policies.values())).config
+    sequence = offline.draw_sequences(
+        spec, 1, seed, context_size=cfg.context_size, len_traj_pred=cfg.len_traj_pred, image_size=tuple(cfg.image_size),
+        with_depth=True, max_depth_m=next(iter(policies.values())).max_depth_m,
+    )
+    key = jax.random.key(seed + 1)
+    samples = {
+        m: diversity.sample_trajectories(p, sequence.obs_frames[0], sequence.goal_image[0], sequence.obs_depth[0], key,
+                                         sequence.metres_per_unit, settings["samples"])
+        for m, p in policies.items()
+    }
+    label = sequence.labels[0] * sequence.metres_per_unit
+    diversity.plot_overlay(out / "diversity.png", samples, label, TITLES,
+                           f"{settings['samples']} samples per model, first {spec.name} test sequence")
+    data = {m: diversity.spread(s) for m, s in samples.items()}
+    lines = ["# Sample diversity", "", "| model | spread (m) | heading variance (rad^2) |", "|---|---|---|"]
+    lines += [f"| {TITLES[m]} | {v['spread_m']:.3f} | {v['heading_variance_rad2']:.4f} |" for m, v in data.items()]
+    lines += ["", f"{settings['samples']} samples for one shared observation and goal (the first {spec.name} test "
+              "sequence); spread = mean over waypoints of the RMS distance to the mean waypoint."]
+    write_table(out, "diversity", "\n".join(lines) + "\n",
+                {"dataset": spec.name, "samples": settings["samples"], "models": data,
+                 "samples_m": {m: s.tolist() for m, s in samples.items()}, "label_m": label.tolist()})
+
+
+if __name__ == "__main__":
+    sys.exit(main())

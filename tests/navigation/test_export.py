@@ -1,0 +1,63 @@
+"""`dcling export`: the serialised sampler, reloaded in a fresh process, matches the Policy."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from dcling_jax.cli import main
+from dcling_jax.navigation.export import load_exported
+from dcling_jax.navigation.policy import Policy
+
+
+def test_exported_policy_in_a_fresh_process_matches_the_policy(tiny_nomad_checkpoint, tmp_path):
+    out = tmp_path / "policy.bin"
+    assert main(["export", str(tiny_nomad_checkpoint), str(out), "--num-goals", "2", "--num-samples", "2"]) == 0
+    assert main(["export", str(tiny_nomad_checkpoint), str(out)]) == 2  # exists, no --force
+
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, (4, 32, 32, 3), dtype=np.uint8)
+    goals = rng.integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
+    mask = np.array([0, 1], np.int32)
+    key_data = np.asarray(jax.random.key_data(jax.random.key(3)))
+    np.savez(tmp_path / "inputs.npz", obs=obs, goals=goals, mask=mask, key_data=key_data)
+
+    script = textwrap.dedent(
+        f"""
+        import sys
+        import numpy as np
+        from dcling_jax.navigation.export import load_exported
+        inputs = np.load({str(tmp_path / "inputs.npz")!r})
+        waypoints, distances = load_exported({str(out)!r})(inputs["obs"], inputs["goals"], inputs["mask"], inputs["key_data"])
+        np.savez({str(tmp_path / "outputs.npz")!r}, waypoints=waypoints, distances=distances)
+        print(sorted(m for m in sys.modules if m.startswith("dcling_jax.")))
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "dcling_jax.models" not in done.stdout and "dcling_jax.methods" not in done.stdout
+    exported = np.load(tmp_path / "outputs.npz")
+
+    policy = Policy.from_checkpoint(tiny_nomad_checkpoint)
+    waypoints, distances = policy.sample(obs, goals, mask, 2, jax.random.wrap_key_data(key_data))
+    assert exported["waypoints"].shape == (2, 2, 8, 2)
+    np.testing.assert_allclose(exported["waypoints"], waypoints, atol=1e-5)
+    np.testing.assert_allclose(exported["distances"], distances, atol=1e-5)
+
+    run = load_exported(out)
+    with pytest.raises(ValueError, match="goal_images must be uint8"):
+        run(obs, goals[:1], mask, key_data)
+    with pytest.raises(TypeError, match="takes 4 inputs"):
+        run(obs, goals, mask)
+
+
+def test_export_refuses_bad_shapes_and_missing_files(tiny_nomad_checkpoint, tmp_path):
+    assert main(["export", str(tiny_nomad_checkpoint), str(tmp_path / "a.bin"), "--num-goals", "0"]) == 2
+    assert main(["export", str(tmp_path / "missing"), str(tmp_path / "b.bin")]) == 2
+    with pytest.raises(FileNotFoundError, match="dcling export"):
+        load_exported(tmp_path / "missing.bin")

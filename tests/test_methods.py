@@ -1,0 +1,262 @@
+"""D-CLING's zero-init equivalence and ControlNet gradients, the frozen subtree, and the methods' parameter counts.
+
+A tiny config (EfficientNet width/depth 0.25 at 32 x 32, encoding 64, U-Net (16, 32, 64), one attention layer)
+keeps compilation short; every function is jitted once per shape and reused across hypothesis draws. The NoMaD
+weights are random draws into the shapes of `jax.eval_shape(init)` (no compilation), then put in place by
+`Method.init(config, key, nomad_params)`. Full-size counts use `jax.eval_shape` only.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from flax import traverse_util
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dcling_jax.actions import NOMAD_ACTION_STATS
+from dcling_jax.diffusion import ddpm_schedule
+from dcling_jax.methods import get_method
+from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.dcling import DCLING
+from dcling_jax.models.early_fusion import EarlyFusionNoMaD
+from dcling_jax.models.nomad import example_inputs
+from dcling_jax.nn.efficientnet import EfficientNet
+from dcling_jax.nn.unet1d import block_widths
+from dcling_jax.training.loss import LossConfig
+from dcling_jax.training.optim import adamw
+from dcling_jax.training.state import TrainState
+from dcling_jax.training.steps import make_steps
+
+TINY = NomadConfig(
+    encoding_size=64,
+    width_mult=0.25,
+    depth_mult=0.25,
+    mha_num_attention_layers=1,
+    down_dims=(16, 32, 64),
+    diffusion_step_embed_dim=32,
+    image_size=(32, 32),
+)
+BATCH = 3
+DRAWS = settings(max_examples=4, deadline=None)
+
+
+def n_params(tree) -> int:
+    return sum(int(np.prod(np.shape(x))) for x in jax.tree.leaves(tree))
+
+
+def param_shapes(method_name: str, config: NomadConfig) -> dict:
+    method = get_method(method_name)
+    obs, goal, mask, actions, step = example_inputs(config)
+    depth = obs[..., 0] if method.needs_depth else None
+    return jax.eval_shape(method.model(config).init, jax.random.key(0), obs, goal, mask, actions, step, depth)["params"]
+
+
+def random_nomad_params(config: NomadConfig, seed: int) -> dict:
+    """A random 'pre-trained' NoMaD: kernels N(0, 1/fan_in), biases N(0, 0.01), norm scales 1 + N(0, 0.01)."""
+    rng = np.random.default_rng(seed)
+    flat = {}
+    for name, leaf in traverse_util.flatten_dict(param_shapes("nomad", config), sep="/").items():
+        z = rng.standard_normal(leaf.shape)
+        if name.endswith("scale"):
+            flat[name] = 1.0 + 0.1 * z
+        elif name.endswith("bias"):
+            flat[name] = 0.1 * z
+        else:
+            flat[name] = z / np.sqrt(max(int(np.prod(leaf.shape[:-1])), 1))
+    return traverse_util.unflatten_dict({k: v.astype(np.float32) for k, v in flat.items()}, sep="/")
+
+
+def random_inputs(seed: int, goal_mask, timesteps, depth_scale: float) -> dict:
+    """Normalised-range images, depth in [0, depth_scale], noisy actions, the drawn masks and steps."""
+    rng = np.random.default_rng(seed)
+    w, h = TINY.image_size
+    t = TINY.num_obs_frames
+    return {
+        "obs": rng.standard_normal((BATCH, t, h, w, 3)).astype(np.float32),
+        "goal": rng.standard_normal((BATCH, h, w, 3)).astype(np.float32),
+        "depth": (depth_scale * rng.uniform(0, 1, (BATCH, t, h, w))).astype(np.float32),
+        "mask": np.asarray(goal_mask, np.int32),
+        "noisy": rng.standard_normal((BATCH, TINY.len_traj_pred, 2)).astype(np.float32),
+        "step": np.asarray(timesteps, np.int32),
+    }
+
+
+@functools.cache
+def forward_fn(method_name: str):
+    """jit(params, inputs) -> (noise prediction, distance) through the method's three entry points."""
+    method = get_method(method_name)
+
+    def forward(params, x):
+        depth = x["depth"] if method.needs_depth else None
+        context = method.encode(TINY, params, x["obs"], x["goal"], x["mask"], depth)
+        noise = method.predict_noise(TINY, params, x["noisy"], x["step"], context)
+        return noise, method.predict_distance(TINY, params, context)
+
+    return jax.jit(forward)
+
+
+@pytest.fixture(scope="module")
+def nomad_params():
+    return random_nomad_params(TINY, seed=0)
+
+
+@pytest.fixture(scope="module", params=["dcling", "dcling_rgb"])
+def dcling_at_init(request, nomad_params):
+    name = request.param
+    params = get_method(name).init(TINY, jax.random.key(1, impl="rbg"), nomad_params)
+    return name, params, forward_fn(name)
+
+
+input_draws = dict(
+    seed=st.integers(0, 2**31 - 1),
+    goal_mask=st.lists(st.integers(0, 1), min_size=BATCH, max_size=BATCH),
+    timesteps=st.lists(st.integers(0, TINY.num_diffusion_iters - 1), min_size=BATCH, max_size=BATCH),
+    depth_scale=st.sampled_from([0.0, 0.3, 1.0]),
+)
+
+
+@DRAWS
+@given(**input_draws)
+def test_dcling_at_init_is_nomad_bitwise(dcling_at_init, nomad_params, seed, goal_mask, timesteps, depth_scale):
+    """The zero projections make D-CLING's noise prediction and distance equal NoMaD's, bit for bit."""
+    name, params, forward = dcling_at_init
+    x = random_inputs(seed, goal_mask, timesteps, depth_scale)
+    noise, dist = forward(params, x)
+    ref_noise, ref_dist = forward_fn("nomad")(nomad_params, x)
+    np.testing.assert_array_equal(np.asarray(noise), np.asarray(ref_noise), err_msg=name)
+    np.testing.assert_array_equal(np.asarray(dist), np.asarray(ref_dist), err_msg=name)
+
+
+def test_dcling_init_puts_nomad_in_both_branches_and_zeroes_every_projection(dcling_at_init, nomad_params):
+    name, params, _ = dcling_at_init
+    flat = traverse_util.flatten_dict(params, sep="/")
+    nomad = traverse_util.flatten_dict(nomad_params, sep="/")
+    for key, value in nomad.items():
+        np.testing.assert_array_equal(flat[f"rgb/{key}"], value, err_msg=key)
+        if not key.startswith("dist_pred_net/"):
+            np.testing.assert_array_equal(flat[f"depth/{key}"], value, err_msg=key)
+    zero = [k for k in flat if k.startswith("zero_proj_")]
+    assert len(zero) == 2 * (len(block_widths(TINY.down_dims)) + 2)
+    assert all(not np.any(flat[k]) for k in zero), name
+    in_channels = 4 if name == "dcling" else 3
+    np.testing.assert_array_equal(flat["rgbd_input/kernel"], np.eye(in_channels, 3))
+    assert not np.any(flat["rgbd_input/bias"])
+
+
+def recording(tx: optax.GradientTransformation) -> optax.GradientTransformation:
+    """`tx`, with the gradients of the latest update kept as the first part of the optimiser state."""
+
+    def init(params):
+        return jax.tree.map(jnp.zeros_like, params), tx.init(params)
+
+    def update(grads, state, params=None):
+        updates, inner = tx.update(grads, state[1], params)
+        return updates, (grads, inner)
+
+    return optax.GradientTransformation(init, update)
+
+
+def random_batch(seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    w, h = TINY.image_size
+    t = TINY.num_obs_frames
+    return {
+        "obs_frames": rng.integers(0, 256, (BATCH, t, h, w, 3), dtype=np.uint8),
+        "goal_image": rng.integers(0, 256, (BATCH, h, w, 3), dtype=np.uint8),
+        "obs_depth": rng.uniform(0, 1, (BATCH, t, h, w)).astype(np.float32),
+        "actions": np.cumsum(rng.uniform(0, 1, (BATCH, TINY.len_traj_pred, 2)), axis=1).astype(np.float32),
+        "distance": rng.integers(0, 20, (BATCH,), dtype=np.int32),
+        "action_mask": np.ones((BATCH,), np.float32),
+    }
+
+
+@pytest.fixture(scope="module")
+def dcling_training(nomad_params):
+    """D-CLING from NoMaD with a constant LR 1e-3 (no warm-up: step 0 already moves the parameters); goals
+    always visible, so that the distance loss, and with it Z_d's gradient, is on in every batch."""
+    method = get_method("dcling")
+    frozen, trainable = method.split(method.init(TINY, jax.random.key(2, impl="rbg"), nomad_params))
+    tx = recording(adamw(1e-3))
+    steps = make_steps(method, TINY, tx, ddpm_schedule(TINY.num_diffusion_iters), NOMAD_ACTION_STATS,
+                       LossConfig(goal_mask_prob=0.0))
+    return method, frozen, trainable, tx, steps
+
+
+def flat_grads(state) -> dict:
+    return traverse_util.flatten_dict(jax.device_get(state.opt_state[0]), sep="/")
+
+
+@pytest.mark.slow
+@settings(max_examples=2, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_dcling_training_keeps_frozen_bitwise_and_moves_only_through_the_zero_projections(
+    dcling_training, nomad_params, seed
+):
+    method, frozen, trainable, tx, steps = dcling_training
+    frozen_before = jax.tree.map(np.array, frozen)
+    state = TrainState.create(trainable, tx, seed)
+    batch = random_batch(seed)
+
+    state, _ = steps.train_step(frozen, state, batch)
+    grads = flat_grads(state)
+    for key, g in grads.items():
+        if key.startswith(("zero_proj_block_", "zero_proj_dist/")):
+            assert np.any(g), f"step 0: {key} got no gradient"
+        else:  # the depth copy, rgbd_input and Z_0: every path to the loss passes a zero projection
+            assert not np.any(g), f"step 0: {key} has a non-zero gradient {np.max(np.abs(g))}"
+    assert any(k.startswith("depth/") for k in grads) and "rgbd_input/kernel" in grads
+
+    state, _ = steps.train_step(frozen, state, batch)
+    grads = flat_grads(state)
+    assert np.any(grads["zero_proj_cond/kernel"]), "step 1: Z_0 still has no gradient once the Z_l are non-zero"
+    assert np.any(grads["depth/noise_pred_net/down_modules_0_0/blocks_0/block_0/kernel"])
+    assert np.any(grads["depth/vision_encoder/obs_encoder/conv_stem/kernel"])
+
+    state, _ = steps.train_step(frozen, state, batch)
+    jax.tree.map(np.testing.assert_array_equal, jax.device_get(frozen), frozen_before)
+
+    x = random_inputs(seed, [0] * BATCH, [TINY.num_diffusion_iters - 1] * BATCH, 1.0)
+    noise, dist = forward_fn("dcling")(method.merge(frozen, jax.device_get(state.trainable)), x)
+    ref_noise, ref_dist = forward_fn("nomad")(nomad_params, x)
+    assert np.max(np.abs(np.asarray(noise) - np.asarray(ref_noise))) > 1e-6
+    assert np.max(np.abs(np.asarray(dist) - np.asarray(ref_dist))) > 0
+
+
+def test_full_size_nomad_ef_has_the_documented_parameter_count():
+    """NoMaD + an EfficientNet-B0 with a 1-channel stem + compress_depth_enc (1280 -> 256) + fusion_proj
+    (512 -> 256), counted from the parts; equal to the figure in EarlyFusionNoMaD's docstring."""
+    config = NomadConfig()
+    d = config.encoding_size
+    nomad = n_params(param_shapes("nomad", config))
+    depth_encoder = jax.eval_shape(EfficientNet().init, jax.random.key(0), jnp.zeros((1, 96, 96, 1)))["params"]
+    head_width = 1280
+    expected = nomad + n_params(depth_encoder) + (head_width * d + d) + (2 * d * d + d)
+    shapes = param_shapes("nomad_ef", config)
+    frozen, trainable = get_method("nomad_ef").split(shapes)
+    assert n_params(frozen) == 0
+    assert n_params(trainable) == n_params(shapes) == expected
+    documented = re.search(r"has ([\d,]+) parameters", EarlyFusionNoMaD.__doc__).group(1)
+    assert expected == int(documented.replace(",", ""))
+
+
+def test_full_size_dcling_trains_the_copy_and_projections_and_freezes_nomad():
+    """frozen = NoMaD; trainable = NoMaD without its distance head + rgbd_input (4 -> 3) + Z_0, Z_d (256 -> 256)
+    + one Z_l (w -> w) per U-Net block; the figures DCLING's docstring states."""
+    config = NomadConfig()
+    d = config.encoding_size
+    nomad_shapes = param_shapes("nomad", config)
+    nomad = n_params(nomad_shapes)
+    dist_head = n_params(nomad_shapes["dist_pred_net"])
+    zero = 2 * (d * d + d) + sum(w * w + w for w in block_widths(config.down_dims))
+    frozen, trainable = get_method("dcling").split(param_shapes("dcling", config))
+    assert n_params(frozen) == nomad
+    assert n_params(trainable) == (nomad - dist_head) + (4 * 3 + 3) + zero
+    doc = DCLING.__doc__
+    assert f"{n_params(frozen):,} frozen" in doc and f"{n_params(trainable):,}" in doc

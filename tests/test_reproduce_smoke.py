@@ -1,0 +1,51 @@
+"""`python experiments/reproduce.py --scale smoke` end to end: every table and figure, and a rerun that skips."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ("nomad", "nomad_ft", "nomad_ef", "dcling_rgb", "dcling")
+DATASETS = ("sim_office", "sim_pretrain_open", "sim_pretrain_corridor", "sim_pretrain_cluttered", "sim_pretrain_crowd")
+
+
+def reproduce(out: Path) -> str:
+    done = subprocess.run([sys.executable, str(ROOT / "experiments" / "reproduce.py"), "--scale", "smoke", "--out", str(out)],
+                          capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done.stdout
+
+
+@pytest.mark.slow
+def test_smoke_scale_writes_every_table_and_figure_and_a_rerun_skips(tmp_path):
+    out = tmp_path / "smoke"
+    first = reproduce(out)
+    for name in ("table1", "table2", "table3", "diversity"):
+        assert (out / f"{name}.md").read_text().startswith("# ")
+        json.loads((out / f"{name}.json").read_text())
+    for figure in ("diversity.png", "figure5_waypoints.png"):
+        assert (out / figure).read_bytes()[:4] == b"\x89PNG"
+    for run in ("pretrain", "nomad_ft", "nomad_ef", "dcling_rgb", "dcling"):
+        assert (out / "configs" / f"{run}.yaml").is_file() and (out / "runs" / run / "config.yaml").is_file()
+    assert (out / "reproduce_config.yaml").is_file()
+
+    table2 = json.loads((out / "table2.json").read_text())
+    assert list(table2["datasets"]) == list(DATASETS)
+    for dataset in DATASETS:
+        assert list(table2["datasets"][dataset]["models"]) == list(MODELS)
+        for values in table2["datasets"][dataset]["models"].values():
+            assert all(math.isfinite(values[m]) and values[m] >= 0 for m in ("ade", "fde", "dtw"))
+    table1 = json.loads((out / "table1.json").read_text())
+    assert set(table1) == set(MODELS)
+    assert set(json.loads((out / "table3.json").read_text())) == {"dcling_rgb", "dcling"}
+    assert "| D-CLING (RGB-D) |" in (out / "table1.md").read_text()
+    assert (out / "closed_loop" / "dcling" / "multi_obstacle_trial00.png").is_file()
+
+    stages = first.count(" ...\n")
+    assert stages == len(json.loads((out / "timings.json").read_text()))
+    second = reproduce(out)
+    assert second.count("finished earlier, skipped") == stages and " ...\n" not in second

@@ -1,0 +1,66 @@
+"""Fixtures of the training tests: a persistent XLA compilation cache, the synthetic dataset, a tiny NoMaD.
+
+Compiling the tiny train step takes about a minute of CPU; every run of the same program (the same method,
+shapes and device count) after the first loads it from the cache instead. The cache lives in pytest's cache
+folder (`.pytest_cache/d/jax_compilation_cache`, kept between sessions) and reaches child processes through
+JAX_COMPILATION_CACHE_DIR.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import jax
+import pytest
+
+CACHE_SETTINGS = {
+    "jax_compilation_cache_dir": None,
+    "jax_persistent_cache_min_compile_time_secs": 0.0,
+    "jax_persistent_cache_min_entry_size_bytes": -1,
+}
+
+
+def pytest_configure(config):
+    cache = getattr(config, "cache", None)
+    folder = cache.mkdir("jax_compilation_cache") if cache is not None else Path(tempfile.mkdtemp(prefix="jax_cache_"))
+    for name, value in {**CACHE_SETTINGS, "jax_compilation_cache_dir": str(folder)}.items():
+        jax.config.update(name, value)
+        os.environ[name.upper()] = str(value)
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory) -> Path:
+    """The synthetic three-trajectory dataset with depth: <root>/data and <root>/splits/{train,test}."""
+    from dcling_jax.data.synthetic import write_synthetic_dataset
+
+    root = tmp_path_factory.mktemp("tiny_data")
+    write_synthetic_dataset(root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_nomad_model(tmp_path_factory) -> Path:
+    """A randomly initialised NoMaD with the tiny configs' model, saved as a model checkpoint (for --init)."""
+    from train_runs import CONFIGS
+
+    from dcling_jax.actions import NOMAD_ACTION_STATS
+    from dcling_jax.methods import get_method
+    from dcling_jax.models.store import ModelMeta, save_model
+    from dcling_jax.training.config import load_config
+
+    model = load_config(CONFIGS / "nomad_ft_tiny.yaml").model
+    params = get_method("nomad").init(model, jax.random.key(42))
+    return save_model(tmp_path_factory.mktemp("init") / "nomad", params, ModelMeta("nomad", model, NOMAD_ACTION_STATS.to_dict(), {}))
+
+
+@pytest.fixture(scope="session")
+def nomad_ft_reference(tiny_data, tmp_path_factory) -> Path:
+    """The work directory of an uninterrupted nomad_ft tiny run with `REFERENCE_SETS` (one device, in process)."""
+    from train_runs import REFERENCE_SETS, REFERENCE_STEPS, checkpoint_steps, run_in_process, train_args
+
+    workdir = tmp_path_factory.mktemp("reference") / "run"
+    assert run_in_process(train_args("nomad_ft", workdir, tiny_data, *REFERENCE_SETS)) == 0
+    assert checkpoint_steps(workdir) == list(range(1, REFERENCE_STEPS + 1))
+    return workdir

@@ -1,0 +1,132 @@
+"""The jitted train and eval steps on a tiny NoMaD (nomad_ft): learning, every parameter updated, a
+deterministic eval step, and donated state buffers.
+
+One `make_steps` (AdamW at a constant LR 1e-3, no weight decay, so that a parameter moves only if its gradient
+is non-zero; goals always visible, so the goal encoder is in every loss) serves every test here, so the train
+and eval steps compile once for the module. Parameters are random draws in the shapes of `jax.eval_shape(init)`.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+from flax import traverse_util
+
+from dcling_jax.actions import NOMAD_ACTION_STATS
+from dcling_jax.diffusion import ddpm_schedule
+from dcling_jax.methods import get_method
+from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.nomad import example_inputs
+from dcling_jax.training.loss import LossConfig
+from dcling_jax.training.optim import adamw
+from dcling_jax.training.state import TrainState
+from dcling_jax.training.steps import make_steps
+
+TINY = NomadConfig(
+    encoding_size=64,
+    width_mult=0.25,
+    depth_mult=0.25,
+    mha_num_attention_layers=1,
+    down_dims=(16, 32, 64),
+    diffusion_step_embed_dim=32,
+    image_size=(32, 32),
+)
+BATCH = 4
+METHOD = get_method("nomad_ft")
+
+
+def random_params(seed: int) -> dict:
+    obs, goal, mask, actions, step = example_inputs(TINY)
+    shapes = jax.eval_shape(METHOD.model(TINY).init, jax.random.key(0), obs, goal, mask, actions, step, None)
+    rng = np.random.default_rng(seed)
+    flat = {}
+    for name, leaf in traverse_util.flatten_dict(shapes["params"], sep="/").items():
+        z = rng.standard_normal(leaf.shape)
+        if name.endswith("scale"):
+            flat[name] = 1.0 + 0.1 * z
+        elif name.endswith("bias"):
+            flat[name] = 0.1 * z
+        else:
+            flat[name] = z / np.sqrt(max(int(np.prod(leaf.shape[:-1])), 1))
+    return traverse_util.unflatten_dict({k: v.astype(np.float32) for k, v in flat.items()}, sep="/")
+
+
+def random_batch(seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    w, h = TINY.image_size
+    t = TINY.num_obs_frames
+    return {
+        "obs_frames": rng.integers(0, 256, (BATCH, t, h, w, 3), dtype=np.uint8),
+        "goal_image": rng.integers(0, 256, (BATCH, h, w, 3), dtype=np.uint8),
+        "obs_depth": rng.uniform(0, 1, (BATCH, t, h, w)).astype(np.float32),
+        "actions": np.cumsum(rng.uniform(0, 1, (BATCH, TINY.len_traj_pred, 2)), axis=1).astype(np.float32),
+        "distance": rng.integers(0, 20, (BATCH,), dtype=np.int32),
+        "action_mask": np.ones((BATCH,), np.float32),
+    }
+
+
+@pytest.fixture(scope="module")
+def setup():
+    tx = adamw(1e-3, weight_decay=0.0)
+    steps = make_steps(METHOD, TINY, tx, ddpm_schedule(TINY.num_diffusion_iters), NOMAD_ACTION_STATS,
+                       LossConfig(goal_mask_prob=0.0))
+    frozen, trainable = METHOD.split(random_params(seed=0))
+    return steps, tx, frozen, trainable, random_batch(seed=1)
+
+
+def mean_eval_loss(steps, frozen, params, batch) -> float:
+    keys = jax.random.split(jax.random.key(7), 4)
+    return float(np.mean([steps.eval_step(frozen, params, batch, k)["loss"] for k in keys]))
+
+
+def test_train_step_reduces_the_loss_on_a_fixed_batch(setup):
+    steps, tx, frozen, trainable, batch = setup
+    state = TrainState.create(trainable, tx, seed=0)
+    before = mean_eval_loss(steps, frozen, state.trainable, batch)
+    for _ in range(10):
+        state, metrics = steps.train_step(frozen, state, batch)
+        assert np.isfinite(float(metrics["loss"]))
+    after = mean_eval_loss(steps, frozen, state.trainable, batch)
+    assert int(state.step) == 10
+    assert after < 0.8 * before, (before, after)
+
+
+def test_nomad_ft_step_updates_every_parameter(setup):
+    """Without weight decay an AdamW step moves exactly the entries with a non-zero gradient: every leaf of
+    NoMaD (encoders, transformer, U-Net, distance head) must move."""
+    steps, tx, frozen, trainable, batch = setup
+    assert not jax.tree.leaves(frozen)
+    before = traverse_util.flatten_dict(jax.tree.map(np.array, trainable), sep="/")
+    state, _ = steps.train_step(frozen, TrainState.create(trainable, tx, seed=3), batch)
+    after = traverse_util.flatten_dict(jax.device_get(state.trainable), sep="/")
+    assert after.keys() == before.keys()
+    unchanged = [k for k in before if np.array_equal(before[k], after[k])]
+    assert not unchanged, f"parameters not updated by a nomad_ft step: {unchanged[:8]}"
+
+
+def test_eval_step_is_deterministic_given_the_key(setup):
+    steps, _, frozen, trainable, batch = setup
+    first = steps.eval_step(frozen, trainable, batch, jax.random.key(11))
+    again = steps.eval_step(frozen, trainable, batch, jax.random.key(11))
+    other = steps.eval_step(frozen, trainable, batch, jax.random.key(12))
+    for k in first:
+        assert np.asarray(first[k]) == np.asarray(again[k]), k
+    assert float(first["diffusion_loss"]) != float(other["diffusion_loss"])
+
+
+def test_donated_state_is_consumed_and_repeated_calls_continue(setup):
+    """Each call takes the state returned by the last; the donated input state is used up (reusing it is an
+    error, not silent garbage), the frozen tree and the batch are not donated."""
+    steps, tx, frozen, trainable, batch = setup
+    state = TrainState.create(trainable, tx, seed=5)
+    losses = []
+    for _ in range(3):
+        old = state
+        state, metrics = steps.train_step(frozen, state, batch)
+        losses.append(float(metrics["loss"]))
+        assert all(leaf.is_deleted() for leaf in jax.tree.leaves(old.trainable))
+    assert int(state.step) == 3 and np.all(np.isfinite(losses))
+    with pytest.raises(ValueError, match="deleted or donated"):
+        steps.train_step(frozen, old, batch)
+    assert np.isfinite(float(steps.eval_step(frozen, state.trainable, batch, jax.random.key(0))["loss"]))

@@ -1,0 +1,64 @@
+"""`dcling train` from the command line: two steps of every method's tiny config, with and without --init,
+and the TensorBoard events of a run with evaluation and images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from train_runs import QUIET, checkpoint_steps, restore, run_in_process, train_args
+
+from dcling_jax.methods import get_method
+from dcling_jax.models.store import load_model
+from dcling_jax.training.logging import read_events
+
+METHODS = ("nomad_ft", "nomad_ef", "dcling", "dcling_rgb")
+TWO_STEPS = ("max_steps=2", *QUIET)
+LR = 1e-3  # the tiny configs' lr
+
+
+def _flat(tree, prefix=()):
+    from flax import traverse_util
+
+    return {"/".join((*prefix, *k)): np.asarray(v) for k, v in traverse_util.flatten_dict(tree).items()}
+
+
+@pytest.mark.parametrize("with_init", [False, True], ids=["scratch", "init"])
+@pytest.mark.parametrize("method", METHODS)
+def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_model, tmp_path, capsys):
+    workdir = tmp_path / method
+    init = tiny_nomad_model if with_init else None
+    assert run_in_process(train_args(method, workdir, tiny_data, *TWO_STEPS, init=init)) == 0
+    assert "finished at step 2" in capsys.readouterr().out
+    assert checkpoint_steps(workdir) == [2]
+    assert (workdir / "config.yaml").is_file()
+    saved = restore(workdir, 2)
+    assert int(saved["state"]["step"]) == 2
+    params = {**saved["frozen"], **{k.removeprefix("trainable/"): v for k, v in saved["state"].items() if k.startswith("trainable/")}}
+
+    nomad, _ = load_model(tiny_nomad_model)
+    pretrained = _flat(nomad, get_method(method).nomad_prefix)
+    assert pretrained.keys() <= params.keys()
+    # Two AdamW steps move no weight by more than about 2 x lr; a fresh initialisation is far from the pre-trained one.
+    distance = max(float(np.max(np.abs(params[k] - v))) for k, v in pretrained.items())
+    if with_init:
+        assert distance <= 3 * LR
+        if method.startswith("dcling"):
+            assert all(np.array_equal(saved["frozen"][k], v) for k, v in pretrained.items()), "frozen NoMaD changed"
+    else:
+        assert distance > 0.1
+
+
+def test_tensorboard_events_hold_the_expected_tags(tiny_data, tmp_path):
+    workdir = tmp_path / "run"
+    assert run_in_process(train_args("dcling", workdir, tiny_data, "max_steps=2")) == 0
+    events = read_events(workdir / "events")
+    scalars = ("loss", "dist_loss", "diffusion_loss", "lr", "grad_norm", "samples_per_second")
+    expected = {f"train/{name}" for name in scalars}
+    expected |= {f"eval/synthetic/{name}" for name in ("gc_diffusion_loss", "gc_dist_loss", "gc_action_loss",
+                                                       "uc_action_loss", "gc_action_cos_sim", "gc_ade_m", "gc_fde_m",
+                                                       "uc_ade_m", "uc_fde_m", "random_diffusion_loss")}
+    assert expected <= events.keys(), sorted(expected - events.keys())
+    assert [step for step, _ in events["train/loss"]] == [1, 2]
+    assert all(np.isfinite(value) for _, value in events["train/loss"])
+    (step, image), = events["train/waypoints"]
+    assert step == 2 and image.ndim == 3 and image.shape[-1] == 3 and image.std() > 0

@@ -1,0 +1,95 @@
+"""Helpers of the `dcling train` tests: the command line of a tiny run, running it, reading its checkpoints.
+
+A tiny run is `experiments/configs/<method>_tiny.yaml` pointed at a synthetic dataset with `--set`. Runs go
+either in this process (`run_in_process`, through `dcling_jax.cli.main`) or in a child process (`command` +
+`child_env`), which sees the same persistent compilation cache (JAX_COMPILATION_CACHE_DIR, set by conftest).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import orbax.checkpoint as ocp
+from flax import traverse_util
+
+from dcling_jax.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = ROOT / "experiments" / "configs"
+
+QUIET = ("eval_every_steps=0", "eval_freq=0", "image_log_freq=0")
+"""--set values that turn evaluation and images off (they cost compilation time, not training behaviour)."""
+
+REFERENCE_STEPS = 8
+REFERENCE_SETS = (f"max_steps={REFERENCE_STEPS}", "checkpoint.save_every_steps=1", f"checkpoint.keep={REFERENCE_STEPS}", *QUIET)
+"""The reference run (nomad_ft, a checkpoint every step). The schedule depends on max_steps, so every run that
+uses these settings shares one compiled train step."""
+
+
+def train_args(method: str, workdir: Path, data_root: Path, *sets: str, init: Path | None = None) -> list[str]:
+    """The `dcling train` arguments (without the program name) of a tiny run of `method`."""
+    data = [
+        f"datasets.synthetic.data_folder={data_root / 'data'}",
+        f"datasets.synthetic.train={data_root / 'splits' / 'train'}",
+        f"datasets.synthetic.test={data_root / 'splits' / 'test'}",
+    ]
+    args = ["train", "--config", str(CONFIGS / f"{method}_tiny.yaml"), "--workdir", str(workdir)]
+    for value in (*data, *sets):
+        args += ["--set", value]
+    if init is not None:
+        args += ["--init", str(init)]
+    return args
+
+
+def command(args: list[str]) -> list[str]:
+    """A child-process command line for `train_args`."""
+    return [sys.executable, "-m", "dcling_jax.cli", *args]
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    """This process's environment (with the compilation cache variables) plus `extra`."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    return {**env, "PYTHONPATH": str(ROOT), **extra}
+
+
+def run_child(args: list[str], timeout: float = 900, **env: str) -> subprocess.CompletedProcess:
+    result = subprocess.run(command(args), env=child_env(**env), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert result.returncode == 0, f"dcling {' '.join(args)} failed:\n{result.stderr[-4000:]}"
+    return result
+
+
+def run_in_process(args: list[str]) -> int:
+    return main(args)
+
+
+def checkpoint_steps(workdir: Path) -> list[int]:
+    """Finished checkpoint steps in a run's work directory (orbax renames a step folder when it is complete)."""
+    folder = workdir / "checkpoints"
+    return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit()) if folder.is_dir() else []
+
+
+def restore(workdir: Path, step: int) -> dict:
+    """{"state": flat {path: array}, "frozen": flat {path: array}} of checkpoint `step` of a run."""
+    with ocp.CheckpointManager(workdir / "checkpoints", options=ocp.CheckpointManagerOptions(create=False)) as manager:
+        items = {"state": ocp.args.StandardRestore()}
+        if (workdir / "checkpoints" / str(step) / "frozen").is_dir():
+            items["frozen"] = ocp.args.StandardRestore()
+        restored = manager.restore(step, args=ocp.args.Composite(**items))
+    flat = lambda tree: {k: np.asarray(v) for k, v in traverse_util.flatten_dict(tree, sep="/").items()}
+    return {"state": flat(restored.state), "frozen": flat(restored.frozen) if "frozen" in items else {}}
+
+
+def max_difference(a: dict, b: dict) -> float:
+    """Largest absolute difference between two flat trees with the same keys (float leaves)."""
+    assert a.keys() == b.keys(), sorted(set(a) ^ set(b))
+    return max(float(np.max(np.abs(a[k].astype(np.float64) - b[k].astype(np.float64)), initial=0.0)) for k in a)
+
+
+def assert_bitwise_equal(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys(), sorted(set(a) ^ set(b))
+    different = [k for k in a if a[k].dtype != b[k].dtype or not np.array_equal(a[k], b[k])]
+    assert not different, f"{len(different)} leaves differ, e.g. {different[:5]}"
