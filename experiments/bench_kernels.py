@@ -164,24 +164,27 @@ def bench_model(batch: int, repeats: int, torch_threads: int) -> None:
     def features(p, x):
         return model.apply({"params": p}, x, train=True, rngs=rngs, method=EfficientNet.extract_features)
 
+    print(f"EfficientNet-B0 (GroupNorm), train mode, {batch} x 96 x 96 images, best of {repeats} [s]", flush=True)
     rows = {}
+
+    def report(label, row):
+        rows[label] = row
+        print(f"  {label:10s} fwd {row[0]:7.3f}   fwd+bwd {row[1]:7.3f}", flush=True)
+
+    fwd, grad = forward_and_grad(features, 1)
+    report("fast", (best_time(fwd, (params, images), repeats), best_time(grad, (params, images), repeats)))
     with ops.reference_kernels():
         fwd, grad = forward_and_grad(features, 1)
-        rows["reference"] = (best_time(fwd, (params, images), repeats), best_time(grad, (params, images), repeats))
-    fwd, grad = forward_and_grad(features, 1)
-    rows["fast"] = (best_time(fwd, (params, images), repeats), best_time(grad, (params, images), repeats))
+        report("reference", (best_time(fwd, (params, images), repeats), best_time(grad, (params, images), repeats)))
     torch_fns = torch_efficientnet_step(batch, torch_threads)
-    if torch_fns is not None:
-        rows["torch"] = tuple(torch_best_time(fn, repeats) for fn in torch_fns)
-    print(f"EfficientNet-B0 (GroupNorm), train mode, {batch} x 96 x 96 images, best of {repeats} [s]")
-    for label, (f, fb) in rows.items():
-        print(f"  {label:10s} fwd {f:7.3f}   fwd+bwd {fb:7.3f}")
+    if torch_fns is None:
+        print("  (torch column skipped: torch or efficientnet-pytorch is not installed)")
+    else:
+        report("torch", tuple(torch_best_time(fn, repeats) for fn in torch_fns))
     fast_f, fast_fb = rows["fast"]
     for label in [name for name in rows if name != "fast"]:
         f, fb = rows[label]
         print(f"  {label}/fast ratio: fwd {f / fast_f:5.2f}   fwd+bwd {fb / fast_fb:5.2f}")
-    if torch_fns is None:
-        print("  (torch column skipped: torch or efficientnet-pytorch is not installed)")
 
 
 def main() -> None:

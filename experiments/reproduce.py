@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -240,6 +241,8 @@ def main(argv=None) -> int:
     scale = load_scale(args.scale)
     settings = {"scale": args.scale, "init": str(args.init.absolute()) if args.init else None, "config": scale}
     check_settings(out, settings)
+    if scale.get("xla_flags"):  # before JAX starts its backend
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {scale['xla_flags']}".strip()
 
     import jax
 

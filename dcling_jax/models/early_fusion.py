@@ -42,6 +42,7 @@ class EarlyFusionNoMaD(nn.Module):
         b, t = obs_depth.shape[:2]
         depth = obs_depth.reshape(b * t, *obs_depth.shape[2:], 1).astype(obs_frames.dtype)
         depth_tokens = self.compress_depth_enc(self.depth_encoder(depth, train)).reshape(b, t, -1)
+        depth_tokens = jnp.broadcast_to(depth_tokens, tokens[:, :t].shape)
         fused = self.fusion_proj(jnp.concatenate([tokens[:, :t], depth_tokens], axis=-1))
         return vision.pool(jnp.concatenate([fused, tokens[:, t:]], axis=1), goal_mask, train)
 

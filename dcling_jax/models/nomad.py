@@ -2,7 +2,8 @@
 
 Three entry points mirror the reference's `forward(func_name, ...)`:
 - `encode(obs_frames, goal_image, goal_mask, obs_depth=None)`: obs_frames (B, T, H, W, 3) with T = context_size + 1 frames,
-  oldest first; goal_image (B, H, W, 3); both ImageNet-normalised. goal_mask (B,), 1 = goal hidden (bool, int or
+  oldest first; goal_image (B, H, W, 3); both ImageNet-normalised. B may be 1 for the observation against B
+  goals (the observation is then encoded once). goal_mask (B,), 1 = goal hidden (bool, int or
   float 0/1). -> (B, encoding_size) context ("obsgoal_cond").
 - `predict_noise(noisy_actions, timestep, context)`: (B, len_traj_pred, 2), a scalar or (B,) step, (B, 256)
   -> (B, len_traj_pred, 2) noise prediction.
@@ -46,12 +47,18 @@ class VisionEncoder(nn.Module):
         )
 
     def tokens(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> jax.Array:
-        """(B, T, H, W, 3), (B, H, W, 3) -> (B, T + 1, encoding_size): obs tokens, then the goal token."""
+        """(B, T, H, W, 3), (B, H, W, 3) -> (B, T + 1, encoding_size): obs tokens, then the goal token.
+
+        One observation against several goals (obs batch 1, goal batch G, as a robot localising against its
+        topological map) runs the observation encoder once and broadcasts its tokens to the G goals.
+        """
         b, t = obs_frames.shape[:2]
-        obsgoal = jnp.concatenate([obs_frames[:, -1], goal_image], axis=-1)
-        goal_token = self.compress_goal_enc(self.goal_encoder(obsgoal, train))
+        g = goal_image.shape[0]
+        current = jnp.broadcast_to(obs_frames[:, -1], (g,) + obs_frames.shape[2:])
+        goal_token = self.compress_goal_enc(self.goal_encoder(jnp.concatenate([current, goal_image], axis=-1), train))
         frames = obs_frames.reshape(b * t, *obs_frames.shape[2:])
         obs_tokens = self.compress_obs_enc(self.obs_encoder(frames, train)).reshape(b, t, -1)
+        obs_tokens = jnp.broadcast_to(obs_tokens, (g,) + obs_tokens.shape[1:])
         return jnp.concatenate([obs_tokens, goal_token[:, None]], axis=1)
 
     def pool(self, tokens: jax.Array, goal_mask: jax.Array, train: bool = False) -> jax.Array:

@@ -226,11 +226,9 @@ def _encode_fn(params, obs, goals, goal_mask, obs_depth, method, config):
     """obs (T, H, W, 3), goals (G, H, W, 3): uint8 or normalised float -> (context, distances (G,))."""
     if obs.dtype == jnp.uint8:
         obs, goals = imagenet_normalize(obs), imagenet_normalize(goals)
-    g = goals.shape[0]
-    obs = jnp.broadcast_to(obs[None], (g,) + obs.shape)
-    if obs_depth is not None:
-        obs_depth = jnp.broadcast_to(obs_depth[None], (g,) + obs_depth.shape)
-    context = method.encode(config, params, obs, goals, goal_mask, obs_depth)
+    # One observation against G goals: the model encodes the observation once and broadcasts it.
+    obs_depth = None if obs_depth is None else obs_depth[None]
+    context = method.encode(config, params, obs[None], goals, goal_mask, obs_depth)
     distances = method.predict_distance(config, params, context)[:, 0]
     return context, distances
 

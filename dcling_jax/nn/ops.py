@@ -77,9 +77,23 @@ def pointwise(x: jax.Array, kernel: jax.Array) -> jax.Array:
 
 def conv1d(x: jax.Array, kernel: jax.Array, stride: int, padding: tuple[int, int]) -> jax.Array:
     """1-D convolution. x (N, L, Cin), kernel (k, Cin, Cout) -> (N, L', Cout)."""
+    if _use_cpu_kernels():
+        return _conv1d_as_matmul(x, kernel, stride, padding)
     return lax.conv_general_dilated(
         x, kernel, (stride,), (padding,), dimension_numbers=("NWC", "WIO", "NWC")
     )
+
+
+def _conv1d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: tuple[int, int]) -> jax.Array:
+    """The same convolution as k shifted (strided) slices concatenated on channels and one matrix product.
+
+    XLA's CPU convolution is 10-20x slower than this on the U-Net's short sequences (length 2-8).
+    """
+    k, cin, cout = kernel.shape
+    x = jnp.pad(x, ((0, 0), padding, (0, 0)))
+    out_len = (x.shape[1] - k) // stride + 1
+    taps = [lax.slice_in_dim(x, i, i + (out_len - 1) * stride + 1, stride, axis=1) for i in range(k)]
+    return pointwise(jnp.concatenate(taps, axis=-1), kernel.reshape(k * cin, cout))
 
 
 def conv_transpose1d(x: jax.Array, kernel: jax.Array, stride: int, padding: int) -> jax.Array:
@@ -91,6 +105,11 @@ def conv_transpose1d(x: jax.Array, kernel: jax.Array, stride: int, padding: int)
     """
     k = kernel.shape[0]
     pad = k - 1 - padding
+    if _use_cpu_kernels():
+        n, length, c = x.shape
+        dilated = jnp.concatenate([x[:, :, None], jnp.zeros((n, length, stride - 1, c), x.dtype)], axis=2)
+        dilated = dilated.reshape(n, length * stride, c)[:, : (length - 1) * stride + 1]
+        return _conv1d_as_matmul(dilated, kernel, 1, (pad, pad))
     return lax.conv_general_dilated(
         x,
         kernel,

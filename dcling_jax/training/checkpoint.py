@@ -138,7 +138,9 @@ class Checkpointer:
         if (self.directory / str(step) / "frozen").is_dir():
             items["frozen"] = ocp.args.StandardRestore(_abstract(frozen))
         elif jax.tree.leaves(frozen):
-            raise FileNotFoundError(f"checkpoint {self.directory}/{step} has no 'frozen' item, but this run has frozen parameters")
+            raise FileNotFoundError(
+                f"checkpoint {self.directory}/{step} has no 'frozen' item, but this run has frozen parameters"
+            )
         if data_iterator is not None:
             items["data"] = CheckpointRestore(data_iterator)
         return self._manager.restore(step, args=ocp.args.Composite(**items))

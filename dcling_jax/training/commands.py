@@ -57,8 +57,9 @@ def run_train(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        cluster = distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout)
-        distributed.initialize(cluster)
+        distributed.initialize(
+            distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout)
+        )
         config = load_config(args.config, args.overrides)
         workdir = args.workdir or Path("runs") / (config.run_name or args.config.stem)
         nomad_params = load_init(args.init, config.model) if args.init else None

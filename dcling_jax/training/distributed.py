@@ -51,6 +51,18 @@ def initialize(args: ClusterArgs) -> None:
         log.info("process %d of %d, %d local devices", jax.process_index(), jax.process_count(), jax.local_device_count())
 
 
+def wait_for_all_processes(name: str, timeout_s: int = 1800) -> None:
+    """Block until every process reaches the barrier `name` (a no-op in a single process).
+
+    A coordination-service barrier, not a collective: CPU collectives (gloo) give up after 30 s, so a process
+    that is still compiling while another already waits in its first collective would end the run. Call it
+    after long, uneven work (compilation) and before the next collective."""
+    if jax.process_count() > 1:
+        import orbax.checkpoint as ocp
+
+        ocp.multihost.sync_global_processes(name, timeout=timeout_s, processes=set(range(jax.process_count())))
+
+
 def _env_int(name: str) -> int | None:
     value = os.environ.get(name)
     return int(value) if value else None

@@ -27,9 +27,19 @@ from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.methods import get_method
 from dcling_jax.training.checkpoint import Checkpointer
 from dcling_jax.training.config import TrainConfig
-from dcling_jax.training.distributed import DataParallel
-from dcling_jax.training.evaluate import evaluate, make_eval_batch, make_sampler, waypoint_figure
-from dcling_jax.training.logging import EventWriter, figure_image, print_summary, progress_bar
+from dcling_jax.training.distributed import DataParallel, wait_for_all_processes
+from dcling_jax.training.evaluate import (
+    evaluate,
+    make_eval_batch,
+    make_sampler,
+    waypoint_figure,
+)
+from dcling_jax.training.logging import (
+    EventWriter,
+    figure_image,
+    print_summary,
+    progress_bar,
+)
 from dcling_jax.training.loss import LossConfig
 from dcling_jax.training.optim import optimizer_from_config
 from dcling_jax.training.state import TrainState
@@ -94,6 +104,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
     state = TrainState.create(trainable, tx, config.seed)
 
     data_iter = iter(train_loader)
+    wait_for_all_processes("dcling_fit_initialised")
     checkpointer = Checkpointer.for_run(workdir / "checkpoints", config, stats.to_dict())
     restored = checkpointer.restore_latest(state, frozen, data_iter)
     if restored is not None:
@@ -134,7 +145,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
                 now = time.perf_counter()
                 metrics["samples_per_second"] = (done - tick_step) * config.batch_size / max(now - tick, 1e-9)
                 tick, tick_step = now, done
-                writer.scalars(done, metrics, prefix="train/")
+                writer.scalars(done, metrics, prefix="train")
                 bar.set_postfix(loss=f"{metrics['loss']:.4f}")
             if config.image_log_freq and done % config.image_log_freq == 0:
                 _log_images(writer, sampler, state, frozen, method, batch, local_batch, done, config)
@@ -190,7 +201,7 @@ def _evaluate(writer, eval_batch, state, frozen, method, test_sets, step, config
         batches = (parallel.shard_batch(b) for b in itertools.islice(iter(loader), n))
         metres_per_unit = spec.metric_waypoint_spacing * spec.waypoint_spacing
         results = evaluate(eval_batch, params, batches, key, metres_per_unit)
-        writer.scalars(step, results, prefix=f"eval/{spec.name}/")
+        writer.scalars(step, results, prefix=f"eval/{spec.name}")
         if jax.process_index() == 0:
             print_summary(step, {f"{spec.name}/{k}": v for k, v in results.items() if k in SUMMARY_KEYS}, step // max(steps_per_epoch, 1))
 

@@ -4,6 +4,9 @@
 # Cost: a few minutes on a 2-core CPU, mostly tracing and compiling the five training runs (see the report's
 #       timings.json); a rerun with the same --out skips every finished stage.
 seed: 0
+# LLVM without optimisation: halves XLA's compile time on CPU (jit of the tiny model's init: 144 s against 269 s
+# on a loaded 2-core machine), and a few steps of the tiny model run fast enough unoptimised.
+xla_flags: --xla_backend_optimization_level=0
 image_size: [64, 48]          # camera frames (width, height) of the datasets and of the closed-loop episodes
 trajectories:                 # demonstrations generated per domain (80% train, 20% test)
   pretrain: 3

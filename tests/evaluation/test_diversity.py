@@ -4,11 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.evaluation import diversity
-from dcling_jax.methods import get_method
-from dcling_jax.models.config import NomadConfig
-from dcling_jax.navigation.policy import Policy
 
 LINE = np.stack([0.25 * np.arange(1, 9), np.zeros(8)], axis=-1)  # (8, 2) metres along x
 
@@ -43,19 +39,14 @@ def test_spread_needs_at_least_two_paths():
         diversity.spread(LINE[None])
 
 
-def test_samples_of_one_context_differ_and_are_reproducible():
-    config = NomadConfig(encoding_size=32, width_mult=0.25, depth_mult=0.25, mha_num_attention_heads=2,
-                         mha_num_attention_layers=1, mha_ff_dim_factor=2, down_dims=(16, 32),
-                         diffusion_step_embed_dim=32, image_size=(32, 32))
-    method = get_method("nomad")
-    policy = Policy(method, config, method.init(config, jax.random.key(0)), NOMAD_ACTION_STATS)
+def test_samples_of_one_context_differ_and_are_reproducible(tiny_policy):
     rng = np.random.default_rng(0)
     obs = rng.integers(0, 255, (4, 32, 32, 3), dtype=np.uint8)
     goal = rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
     key = jax.random.key(2)
-    samples = diversity.sample_trajectories(policy, obs, goal, None, key, metres_per_unit=0.15, num_samples=6)
-    assert samples.shape == (6, 8, 2)
-    np.testing.assert_array_equal(samples, diversity.sample_trajectories(policy, obs, goal, None, key, 0.15, 6))
+    samples = diversity.sample_trajectories(tiny_policy, obs, goal, None, key, metres_per_unit=0.15)
+    assert samples.shape == (20, 8, 2)
+    np.testing.assert_array_equal(samples, diversity.sample_trajectories(tiny_policy, obs, goal, None, key, 0.15))
     assert diversity.spread(samples)["spread_m"] > 0
 
 

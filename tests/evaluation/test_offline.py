@@ -7,20 +7,14 @@ import numpy as np
 import pytest
 import yaml
 
+from evaluation_tiny import TINY
+
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.cli import main as cli_main
 from dcling_jax.data.config import DatasetSpec
 from dcling_jax.data.synthetic import write_synthetic_dataset
 from dcling_jax.evaluation import offline
-from dcling_jax.methods import get_method
-from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.store import ModelMeta, save_model
-from dcling_jax.navigation.policy import Policy
-
-TINY = NomadConfig(
-    encoding_size=32, width_mult=0.25, depth_mult=0.25, mha_num_attention_heads=2, mha_num_attention_layers=1,
-    mha_ff_dim_factor=2, down_dims=(16, 32), diffusion_step_embed_dim=32, image_size=(32, 32),
-)
 SPACING_M = 0.25  # the synthetic dataset's metres per frame
 
 
@@ -28,12 +22,6 @@ SPACING_M = 0.25  # the synthetic dataset's metres per frame
 def dataset(tmp_path_factory):
     data, splits = write_synthetic_dataset(tmp_path_factory.mktemp("synthetic"), size=(64, 48))
     return DatasetSpec("synthetic", str(data), str(splits / "train"), str(splits / "test"), SPACING_M)
-
-
-@pytest.fixture(scope="module")
-def policy():
-    method = get_method("nomad")
-    return Policy(method, TINY, method.init(TINY, jax.random.key(0)), NOMAD_ACTION_STATS)
 
 
 def test_score_is_hand_checked_in_metres():
@@ -82,20 +70,20 @@ def test_a_split_without_enough_positive_samples_gives_what_it_has(dataset):
     assert 0 < len(seqs) < 10_000
 
 
-def test_predictions_are_batched_deterministic_and_scored(policy, dataset):
-    seqs = offline.draw_sequences(dataset, 7, seed=0, context_size=3, len_traj_pred=8, image_size=(32, 32))
+def test_predictions_are_batched_deterministic_and_scored(tiny_policy, dataset):
+    seqs = offline.draw_sequences(dataset, 27, seed=0, context_size=3, len_traj_pred=8, image_size=(32, 32))
     key = jax.random.key(1)
-    first = offline.evaluate_sequences(policy, seqs, key, batch_size=4)
-    again = offline.evaluate_sequences(policy, seqs, key, batch_size=4)
-    assert first["predictions_m"].shape == (7, 1, 8, 2)
+    first = offline.evaluate_sequences(tiny_policy, seqs, key)  # two batches of 20, the second padded
+    again = offline.evaluate_sequences(tiny_policy, seqs, key)
+    assert first["predictions_m"].shape == (27, 1, 8, 2)
     np.testing.assert_array_equal(first["predictions_m"], again["predictions_m"])
     expected = offline.score(first["predictions_m"] / SPACING_M, seqs.labels, SPACING_M)
     assert first["metrics"] == pytest.approx(expected, rel=1e-5)
     assert set(first["metrics"]) == {"ade", "fde", "dtw", "ndtw"}
 
 
-def test_cli_prints_the_table_and_writes_json(policy, dataset, tmp_path, capsys):
-    ckpt = save_model(tmp_path / "ckpt", jax.tree.map(np.asarray, policy.params), ModelMeta("nomad", TINY, NOMAD_ACTION_STATS.to_dict(), {}))
+def test_cli_prints_the_table_and_writes_json(tiny_policy, dataset, tmp_path, capsys):
+    ckpt = save_model(tmp_path / "ckpt", jax.tree.map(np.asarray, tiny_policy.params), ModelMeta("nomad", TINY, NOMAD_ACTION_STATS.to_dict(), {}))
     data = tmp_path / "data.yaml"
     block = {"data_folder": dataset.data_folder, "train": dataset.train_split, "test": dataset.test_split,
              "metric_waypoint_spacing": SPACING_M}

@@ -140,3 +140,38 @@ def test_pointwise_is_a_matrix_product_with_its_gradients():
 def test_depthwise_refuses_negative_padding():
     with pytest.raises(ValueError, match="non-negative"):
         cpu_kernels.depthwise_conv2d(jnp.ones((1, 6, 6, 2)), jnp.ones((3, 3, 1, 2)), 1, ((-1, 1), (1, 1)))
+
+
+@pytest.mark.parametrize("length, stride, padding, k", [(8, 1, (1, 1), 3), (8, 2, (1, 1), 3), (5, 2, (1, 1), 3), (4, 1, (0, 0), 1)])
+def test_conv1d_matches_lax_with_gradients(length, stride, padding, k):
+    rng = np.random.default_rng(length * 10 + stride)
+    x = jnp.asarray(rng.standard_normal((3, length, 6)), jnp.float32)
+    w = jnp.asarray(rng.standard_normal((k, 6, 5)), jnp.float32)
+
+    def loss(fn, x, w):
+        return jnp.sum(jnp.sin(fn(x, w, stride, padding)))
+
+    with ops.reference_kernels():
+        want, want_grads = jax.value_and_grad(lambda x, w: loss(ops.conv1d, x, w), argnums=(0, 1))(x, w)
+    got, got_grads = jax.value_and_grad(lambda x, w: loss(ops.conv1d, x, w), argnums=(0, 1))(x, w)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    for g, r in zip(got_grads, want_grads):
+        np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("length", [2, 4, 5])
+def test_conv_transpose1d_matches_lax_with_gradients(length):
+    rng = np.random.default_rng(length)
+    x = jnp.asarray(rng.standard_normal((2, length, 4)), jnp.float32)
+    w = jnp.asarray(rng.standard_normal((4, 4, 3)), jnp.float32)
+
+    def loss(x, w):
+        return jnp.sum(jnp.sin(ops.conv_transpose1d(x, w, 2, 1)))
+
+    with ops.reference_kernels():
+        want, want_grads = jax.value_and_grad(loss, argnums=(0, 1))(x, w)
+    got, got_grads = jax.value_and_grad(loss, argnums=(0, 1))(x, w)
+    assert ops.conv_transpose1d(x, w, 2, 1).shape == (2, 2 * length, 3)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    for g, r in zip(got_grads, want_grads):
+        np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-5)

@@ -52,15 +52,22 @@ def tiny_nomad_model(tmp_path_factory) -> Path:
 
     model = load_config(CONFIGS / "nomad_ft_tiny.yaml").model
     params = get_method("nomad").init(model, jax.random.key(42))
-    return save_model(tmp_path_factory.mktemp("init") / "nomad", params, ModelMeta("nomad", model, NOMAD_ACTION_STATS.to_dict(), {}))
+    meta = ModelMeta("nomad", model, NOMAD_ACTION_STATS.to_dict(), {})
+    return save_model(tmp_path_factory.mktemp("init") / "nomad", params, meta)
 
 
 @pytest.fixture(scope="session")
 def nomad_ft_reference(tiny_data, tmp_path_factory) -> Path:
     """The work directory of an uninterrupted nomad_ft tiny run with `REFERENCE_SETS` (one device, in process)."""
-    from train_runs import REFERENCE_SETS, REFERENCE_STEPS, checkpoint_steps, run_in_process, train_args
+    from train_runs import (
+        REFERENCE_SAVED,
+        REFERENCE_SETS,
+        checkpoint_steps,
+        run_in_process,
+        train_args,
+    )
 
     workdir = tmp_path_factory.mktemp("reference") / "run"
     assert run_in_process(train_args("nomad_ft", workdir, tiny_data, *REFERENCE_SETS)) == 0
-    assert checkpoint_steps(workdir) == list(range(1, REFERENCE_STEPS + 1))
+    assert checkpoint_steps(workdir) == list(REFERENCE_SAVED)
     return workdir

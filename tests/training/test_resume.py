@@ -1,6 +1,6 @@
 """Crash safety of `dcling train`: a killed run, a damaged checkpoint and a NaN loss lose no good work.
 
-The reference is one uninterrupted 8-step nomad_ft tiny run with a checkpoint every step (evaluation and images
+The reference is one uninterrupted 8-step nomad_ft tiny run with a checkpoint every 2 steps (evaluation and images
 off, fixture `nomad_ft_reference`); the other runs use the same command line, so they must end bitwise
 identical to it.
 """
@@ -36,7 +36,8 @@ SETS = REFERENCE_SETS
 def test_run_killed_mid_training_resumes_bitwise_identical(nomad_ft_reference, tiny_data, tmp_path):
     workdir = tmp_path / "run"
     args = train_args("nomad_ft", workdir, tiny_data, *SETS)
-    child = subprocess.Popen(command(args), env=child_env(), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    child = subprocess.Popen(command(args), env=child_env(), cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE)
     try:
         while not [s for s in checkpoint_steps(workdir) if s >= 2] and child.poll() is None:
             time.sleep(0.01)
@@ -55,7 +56,9 @@ def test_run_killed_mid_training_resumes_bitwise_identical(nomad_ft_reference, t
         assert_bitwise_equal(restore(workdir, step)["state"], restore(nomad_ft_reference, step)["state"])
 
 
-def test_damaged_latest_checkpoint_is_reported_and_the_previous_one_used(nomad_ft_reference, tiny_data, tmp_path, caplog):
+def test_damaged_latest_checkpoint_is_reported_and_the_previous_one_used(
+    nomad_ft_reference, tiny_data, tmp_path, caplog
+):
     workdir = tmp_path / "run"
     shutil.copytree(nomad_ft_reference, workdir)
     latest = workdir / "checkpoints" / str(STEPS)
@@ -88,6 +91,6 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tiny_data, tm
     assert run_in_process(train_args("nomad_ft", workdir, tiny_data, *SETS)) == 2
     message = capsys.readouterr().err
     assert f"non-finite training metrics at step {poisoned_step}" in message and "last good state" in message
-    assert checkpoint_steps(workdir) == list(range(1, poisoned_step))
-    state = restore(workdir, poisoned_step - 1)["state"]
+    assert checkpoint_steps(workdir) == [2]
+    state = restore(workdir, 2)["state"]
     assert all(np.all(np.isfinite(v)) for k, v in state.items() if v.dtype.kind == "f")

@@ -5,7 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from train_runs import QUIET, checkpoint_steps, restore, run_in_process, train_args
+from train_runs import (
+    QUIET,
+    checkpoint_steps,
+    flatten,
+    restore,
+    run_in_process,
+    train_args,
+)
 
 from dcling_jax.methods import get_method
 from dcling_jax.models.store import load_model
@@ -14,12 +21,6 @@ from dcling_jax.training.logging import read_events
 METHODS = ("nomad_ft", "nomad_ef", "dcling", "dcling_rgb")
 TWO_STEPS = ("max_steps=2", *QUIET)
 LR = 1e-3  # the tiny configs' lr
-
-
-def _flat(tree, prefix=()):
-    from flax import traverse_util
-
-    return {"/".join((*prefix, *k)): np.asarray(v) for k, v in traverse_util.flatten_dict(tree).items()}
 
 
 @pytest.mark.parametrize("with_init", [False, True], ids=["scratch", "init"])
@@ -33,10 +34,12 @@ def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_m
     assert (workdir / "config.yaml").is_file()
     saved = restore(workdir, 2)
     assert int(saved["state"]["step"]) == 2
-    params = {**saved["frozen"], **{k.removeprefix("trainable/"): v for k, v in saved["state"].items() if k.startswith("trainable/")}}
+    trained = {k.removeprefix("trainable/"): v for k, v in saved["state"].items() if k.startswith("trainable/")}
+    params = {**saved["frozen"], **trained}
 
     nomad, _ = load_model(tiny_nomad_model)
-    pretrained = _flat(nomad, get_method(method).nomad_prefix)
+    prefix = "".join(f"{part}/" for part in get_method(method).nomad_prefix)
+    pretrained = {prefix + k: v for k, v in flatten(nomad).items()}
     assert pretrained.keys() <= params.keys()
     # Two AdamW steps move no weight by more than about 2 x lr; a fresh initialisation is far from the pre-trained one.
     distance = max(float(np.max(np.abs(params[k] - v))) for k, v in pretrained.items())

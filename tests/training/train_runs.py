@@ -12,9 +12,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import orbax.checkpoint as ocp
-from flax import traverse_util
 
 from dcling_jax.cli import main
 
@@ -25,9 +25,10 @@ QUIET = ("eval_every_steps=0", "eval_freq=0", "image_log_freq=0")
 """--set values that turn evaluation and images off (they cost compilation time, not training behaviour)."""
 
 REFERENCE_STEPS = 8
-REFERENCE_SETS = (f"max_steps={REFERENCE_STEPS}", "checkpoint.save_every_steps=1", f"checkpoint.keep={REFERENCE_STEPS}", *QUIET)
-"""The reference run (nomad_ft, a checkpoint every step). The schedule depends on max_steps, so every run that
-uses these settings shares one compiled train step."""
+REFERENCE_SAVED = (2, 4, 6, 8)
+REFERENCE_SETS = (f"max_steps={REFERENCE_STEPS}", "checkpoint.save_every_steps=2", "checkpoint.keep=4", *QUIET)
+"""The reference run (nomad_ft, a checkpoint every 2 steps, all kept). The schedule depends on max_steps, so
+every run with these settings shares one compiled train step."""
 
 
 def train_args(method: str, workdir: Path, data_root: Path, *sets: str, init: Path | None = None) -> list[str]:
@@ -57,7 +58,9 @@ def child_env(**extra: str) -> dict[str, str]:
 
 
 def run_child(args: list[str], timeout: float = 900, **env: str) -> subprocess.CompletedProcess:
-    result = subprocess.run(command(args), env=child_env(**env), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    result = subprocess.run(
+        command(args), check=False, env=child_env(**env), cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
     assert result.returncode == 0, f"dcling {' '.join(args)} failed:\n{result.stderr[-4000:]}"
     return result
 
@@ -73,14 +76,24 @@ def checkpoint_steps(workdir: Path) -> list[int]:
 
 
 def restore(workdir: Path, step: int) -> dict:
-    """{"state": flat {path: array}, "frozen": flat {path: array}} of checkpoint `step` of a run."""
-    with ocp.CheckpointManager(workdir / "checkpoints", options=ocp.CheckpointManagerOptions(create=False)) as manager:
-        items = {"state": ocp.args.StandardRestore()}
-        if (workdir / "checkpoints" / str(step) / "frozen").is_dir():
-            items["frozen"] = ocp.args.StandardRestore()
-        restored = manager.restore(step, args=ocp.args.Composite(**items))
-    flat = lambda tree: {k: np.asarray(v) for k, v in traverse_util.flatten_dict(tree, sep="/").items()}
-    return {"state": flat(restored.state), "frozen": flat(restored.frozen) if "frozen" in items else {}}
+    """{"state": flat {path: array}, "frozen": flat {path: array}} of checkpoint `step` of a run, as numpy
+    (whatever devices wrote it)."""
+    folder = workdir / "checkpoints" / str(step)
+    return {item: _read_item(folder / item) if (folder / item).is_dir() else {} for item in ("state", "frozen")}
+
+
+def _read_item(path: Path) -> dict[str, np.ndarray]:
+    with ocp.PyTreeCheckpointer() as checkpointer:
+        tree = checkpointer.metadata(path).item_metadata.tree
+        as_numpy = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), tree)
+        return flatten(checkpointer.restore(path, restore_args=as_numpy))
+
+
+def flatten(tree) -> dict[str, np.ndarray]:
+    """Every leaf of a nested tree (dicts, lists, tuples) as numpy, keyed by its '/'-joined path."""
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    name = lambda entry: str(getattr(entry, "key", getattr(entry, "idx", getattr(entry, "name", entry))))
+    return {"/".join(name(e) for e in path): np.asarray(v) for path, v in leaves}
 
 
 def max_difference(a: dict, b: dict) -> float:
