@@ -379,8 +379,9 @@ def diversity_stage(out: Path, policies: dict, spec, offline_settings: dict, set
     data = {m: diversity.spread(s) for m, s in samples.items()}
     lines = ["# Sample diversity", "", "| model | spread (m) | heading variance (rad^2) |", "|---|---|---|"]
     lines += [f"| {TITLES[m]} | {v['spread_m']:.3f} | {v['heading_variance_rad2']:.4f} |" for m, v in data.items()]
-    lines += ["", f"{settings['samples']} samples for one shared observation and goal (the first {spec.name} test "
-              "sequence); spread = mean over waypoints of the RMS distance to the mean waypoint."]
+    note = (f"{settings['samples']} samples for one shared observation and goal (the first {spec.name} test "
+            "sequence); spread = mean over waypoints of the RMS distance to the mean waypoint.")
+    lines += ["", note]
     write_table(out, "diversity", "\n".join(lines) + "\n",
                 {"dataset": spec.name, "samples": settings["samples"], "models": data,
                  "samples_m": {m: s.tolist() for m, s in samples.items()}, "label_m": label.tolist()})

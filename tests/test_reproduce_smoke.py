@@ -15,7 +15,7 @@ DATASETS = ("sim_office", "sim_pretrain_open", "sim_pretrain_corridor", "sim_pre
 
 def reproduce(out: Path) -> str:
     done = subprocess.run([sys.executable, str(ROOT / "experiments" / "reproduce.py"), "--scale", "smoke", "--out", str(out)],
-                          capture_output=True, text=True, timeout=1200)
+                          check=False, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return done.stdout
 

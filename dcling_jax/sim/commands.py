@@ -48,8 +48,10 @@ def _eval(args: argparse.Namespace) -> int:
 
     from dcling_jax.navigation.topomap import NavigatorController
     from dcling_jax.sim.episodes import evaluate_scenario
+    from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ
 
-    controller = NavigatorController.from_checkpoint(args.checkpoint)
+    # Waypoints come in the simulator datasets' spacing units: EXPERT_SPEED_M_S / RATE_HZ metres each.
+    controller = NavigatorController.from_checkpoint(args.checkpoint, max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ)
     names = SCENARIO_CHOICES if args.scenario == "all" else (args.scenario,)
     for name in names:
         summary = evaluate_scenario(name, controller, args.trials, args.seed, args.out, tuple(args.image_size), args.max_steps)

@@ -98,7 +98,8 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
     stats = config.action_stats()
     tx, lr_schedule = optimizer_from_config(config, steps_per_epoch)
     schedule = ddpm_schedule(model_config.num_diffusion_iters)
-    params = method.init(model_config, jax.random.key(config.seed), nomad_params)
+    # An RBG key: initialisation compiles about twice as fast as with threefry, and is as deterministic.
+    params = method.init(model_config, jax.random.key(config.seed, impl="rbg"), nomad_params)
     frozen, trainable = method.split(params)
     method.log_parameter_counts(frozen, trainable)
     state = TrainState.create(trainable, tx, config.seed)

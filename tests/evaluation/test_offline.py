@@ -6,7 +6,6 @@ import jax
 import numpy as np
 import pytest
 import yaml
-
 from evaluation_tiny import TINY
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
@@ -15,6 +14,7 @@ from dcling_jax.data.config import DatasetSpec
 from dcling_jax.data.synthetic import write_synthetic_dataset
 from dcling_jax.evaluation import offline
 from dcling_jax.models.store import ModelMeta, save_model
+
 SPACING_M = 0.25  # the synthetic dataset's metres per frame
 
 
@@ -51,7 +51,7 @@ def test_score_averages_sequences_and_takes_the_first_sample():
 
 
 def test_sequences_are_positive_fixed_by_the_seed_and_independent_of_depth(dataset):
-    args = dict(context_size=3, len_traj_pred=8, image_size=(32, 32))
+    args = {"context_size": 3, "len_traj_pred": 8, "image_size": (32, 32)}
     a = offline.draw_sequences(dataset, 12, seed=3, **args)
     b = offline.draw_sequences(dataset, 12, seed=3, with_depth=True, **args)
     c = offline.draw_sequences(dataset, 12, seed=4, **args)
