@@ -30,6 +30,10 @@ COMMAND = "python experiments/parity_report.py"
 SECTIONS = {
     "NoMaD forward pass": ("tests.models.test_nomad_parity", "nomad_parity_rows"),
     "DDPM sampling with the U-Net (gc: goal-conditioned, ex: exploration)": ("tests.test_sampler_parity", "sampler_parity_rows"),
+    "Training loss and gradients (train_nomad in eval mode; tolerance 1e-4 of each array's largest entry)": (
+        "tests.training.test_loss_parity",
+        "loss_parity_rows",
+    ),
 }
 
 

@@ -26,7 +26,7 @@ figure5_waypoints.png, offline_predictions.npz, closed_loop/<model>/ (summaries 
 runs/<name>/ (checkpoints, TensorBoard events and the run's config.yaml), configs/<name>.yaml (every training
 config as run), reproduce_config.yaml (the scale file and the arguments; a rerun with other settings into the
 same DIR is refused), timings.json (seconds per stage) and .jax_cache (XLA's persistent compilation cache).
-The scale files are experiments/configs/reproduce_<scale>.yaml.
+The scale files are experiments/scales/reproduce_<scale>.yaml.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ import yaml
 
 EXPERIMENTS = Path(__file__).resolve().parent
 CONFIGS = EXPERIMENTS / "configs"
+SCALES_DIR = EXPERIMENTS / "scales"
 SCALES = ("smoke", "small", "full")
 FINETUNE_METHODS = ("nomad_ft", "nomad_ef", "dcling_rgb", "dcling")
 ZERO_SHOT = "nomad"
@@ -62,7 +63,7 @@ TABLE3_MODELS = ("dcling_rgb", "dcling")
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scale", choices=SCALES, required=True, help="experiments/configs/reproduce_<scale>.yaml")
+    p.add_argument("--scale", choices=SCALES, required=True, help="experiments/scales/reproduce_<scale>.yaml")
     p.add_argument("--init", type=Path, help="pre-trained NoMaD (nomad.pth, a model checkpoint or a NoMaD run); skips pre-training")
     p.add_argument("--out", type=Path, help="results folder (default experiments/results/<scale>)")
     return p.parse_args(argv)
@@ -102,7 +103,7 @@ class Stages:
 
 
 def load_scale(scale: str) -> dict:
-    return yaml.safe_load((CONFIGS / f"reproduce_{scale}.yaml").read_text())
+    return yaml.safe_load((SCALES_DIR / f"reproduce_{scale}.yaml").read_text())
 
 
 def check_settings(out: Path, settings: dict) -> None:

@@ -1,5 +1,9 @@
 """Shared fixtures: the reference vectors and a real torch file of the seed-0 reference weights.
 
+Every compiled XLA program is kept in a persistent compilation cache (pytest's cache folder,
+`.pytest_cache/d/jax_compilation_cache`, also handed to child processes through JAX_* variables): the same
+program compiled again in another test or process (tiny train steps, the full-size encoder) loads instead.
+
 The seed-0 weights follow the public rule (tests/reference/README in spirit: `default_rng([seed, index])`
 per state_dict entry, scaled by role) and are written with `torch.save`, then converted through the same
 code path as `dcling convert`.
@@ -8,12 +12,29 @@ code path as `dcling convert`.
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 REFERENCE = Path(__file__).parent / "reference"
+
+CACHE_SETTINGS = {
+    "jax_compilation_cache_dir": None,
+    "jax_persistent_cache_min_compile_time_secs": 0.0,
+    "jax_persistent_cache_min_entry_size_bytes": -1,
+}
+
+
+def pytest_configure(config):
+    cache = getattr(config, "cache", None)
+    folder = cache.mkdir("jax_compilation_cache") if cache is not None else Path(tempfile.mkdtemp(prefix="jax_cache_"))
+    for name, value in {**CACHE_SETTINGS, "jax_compilation_cache_dir": str(folder)}.items():
+        jax.config.update(name, value)
+        os.environ[name.upper()] = str(value)
 
 
 def reference_state_dict(seed: int = 0) -> dict[str, np.ndarray]:

@@ -24,8 +24,7 @@ from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.methods import get_method
 from dcling_jax.models.config import NomadConfig
-from dcling_jax.models.dcling import DCLING
-from dcling_jax.models.early_fusion import EarlyFusionNoMaD
+from dcling_jax.models import dcling, early_fusion
 from dcling_jax.models.nomad import example_inputs
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.unet1d import block_widths
@@ -231,7 +230,7 @@ def test_dcling_training_keeps_frozen_bitwise_and_moves_only_through_the_zero_pr
 
 def test_full_size_nomad_ef_has_the_documented_parameter_count():
     """NoMaD + an EfficientNet-B0 with a 1-channel stem + compress_depth_enc (1280 -> 256) + fusion_proj
-    (512 -> 256), counted from the parts; equal to the figure in EarlyFusionNoMaD's docstring."""
+    (512 -> 256), counted from the parts; equal to the figure in models/early_fusion.py's docstring."""
     config = NomadConfig()
     d = config.encoding_size
     nomad = n_params(param_shapes("nomad", config))
@@ -242,13 +241,13 @@ def test_full_size_nomad_ef_has_the_documented_parameter_count():
     frozen, trainable = get_method("nomad_ef").split(shapes)
     assert n_params(frozen) == 0
     assert n_params(trainable) == n_params(shapes) == expected
-    documented = re.search(r"has ([\d,]+) parameters", EarlyFusionNoMaD.__doc__).group(1)
+    documented = re.search(r"has ([\d,]+) parameters", early_fusion.__doc__.replace("\n", " ")).group(1)
     assert expected == int(documented.replace(",", ""))
 
 
 def test_full_size_dcling_trains_the_copy_and_projections_and_freezes_nomad():
     """frozen = NoMaD; trainable = NoMaD without its distance head + rgbd_input (4 -> 3) + Z_0, Z_d (256 -> 256)
-    + one Z_l (w -> w) per U-Net block; the figures DCLING's docstring states."""
+    + one Z_l (w -> w) per U-Net block; the figures models/dcling.py's docstring states."""
     config = NomadConfig()
     d = config.encoding_size
     nomad_shapes = param_shapes("nomad", config)
@@ -258,5 +257,5 @@ def test_full_size_dcling_trains_the_copy_and_projections_and_freezes_nomad():
     frozen, trainable = get_method("dcling").split(param_shapes("dcling", config))
     assert n_params(frozen) == nomad
     assert n_params(trainable) == (nomad - dist_head) + (4 * 3 + 3) + zero
-    doc = DCLING.__doc__
+    doc = dcling.__doc__.replace("\n", " ")
     assert f"{n_params(frozen):,} frozen" in doc and f"{n_params(trainable):,}" in doc

@@ -20,7 +20,7 @@ def reproduce(out: Path) -> str:
     return done.stdout
 
 
-@pytest.mark.slow
+@pytest.mark.demo
 def test_smoke_scale_writes_every_table_and_figure_and_a_rerun_skips(tmp_path):
     out = tmp_path / "smoke"
     first = reproduce(out)

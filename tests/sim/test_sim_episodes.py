@@ -85,7 +85,7 @@ def test_cli_eval_builds_the_controller_from_the_checkpoint_and_runs_every_scena
 
     class FakeNavigatorController(StraightController):
         @classmethod
-        def from_checkpoint(cls, ckpt_dir):
+        def from_checkpoint(cls, ckpt_dir, **navigator_kwargs):
             loaded.append(ckpt_dir)
             return cls()
 

@@ -1,34 +1,12 @@
-"""Fixtures of the training tests: a persistent XLA compilation cache, the synthetic dataset, a tiny NoMaD.
-
-Compiling the tiny train step takes about a minute of CPU; every run of the same program (the same method,
-shapes and device count) after the first loads it from the cache instead. The cache lives in pytest's cache
-folder (`.pytest_cache/d/jax_compilation_cache`, kept between sessions) and reaches child processes through
-JAX_COMPILATION_CACHE_DIR.
-"""
+"""Fixtures of the training tests: the synthetic dataset and a tiny NoMaD (the compilation cache is set up in
+tests/conftest.py)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import jax
 import pytest
-
-CACHE_SETTINGS = {
-    "jax_compilation_cache_dir": None,
-    "jax_persistent_cache_min_compile_time_secs": 0.0,
-    "jax_persistent_cache_min_entry_size_bytes": -1,
-}
-
-
-def pytest_configure(config):
-    cache = getattr(config, "cache", None)
-    folder = cache.mkdir("jax_compilation_cache") if cache is not None else Path(tempfile.mkdtemp(prefix="jax_cache_"))
-    for name, value in {**CACHE_SETTINGS, "jax_compilation_cache_dir": str(folder)}.items():
-        jax.config.update(name, value)
-        os.environ[name.upper()] = str(value)
-
 
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory) -> Path:

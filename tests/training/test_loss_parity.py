@@ -1,4 +1,8 @@
-"""The NoMaD loss and its gradients equal the reference's `train_nomad` (eval mode) on the seed-0 vectors."""
+"""The NoMaD loss and its gradients equal the reference's `train_nomad` (eval mode) on the seed-0 vectors.
+
+Tolerance: 1e-4 relative to each reference array's largest entry (a packed attention bias gradient is compared
+in its q, k and v parts, each against the whole gradient's scale). `loss_parity_rows` also feeds PARITY.md.
+"""
 
 from __future__ import annotations
 
@@ -16,16 +20,19 @@ from dcling_jax.training.loss import loss_terms
 
 RTOL = 1e-4
 CONFIG = NomadConfig()
+VALUES = {
+    "naction": "loss_naction",
+    "noisy_action": "loss_noisy_action",
+    "context": "loss_obsgoal_cond",
+    "dist_pred": "loss_dist_pred",
+    "noise_pred": "loss_noise_pred",
+    "dist_loss": "loss_dist",
+    "diffusion_loss": "loss_diffusion",
+    "loss": "loss_total",
+}
 
 
-def rel_err(ours, theirs) -> float:
-    ours, theirs = np.asarray(ours, np.float64), np.asarray(theirs, np.float64)
-    assert ours.shape == theirs.shape, (ours.shape, theirs.shape)
-    return float(np.max(np.abs(ours - theirs)) / max(np.max(np.abs(theirs)), 1e-12))
-
-
-@pytest.fixture(scope="module")
-def loss_and_grads(ref, seed0_params):
+def loss_and_grads(params, ref):
     method = get_method("nomad_ft")
     b, c, h, w = ref["in_obs_img"].shape
     obs = jnp.asarray(ref["in_obs_img"].reshape(b, c // 3, 3, h, w).transpose(0, 1, 3, 4, 2))
@@ -40,39 +47,42 @@ def loss_and_grads(ref, seed0_params):
             ddpm_schedule(CONFIG.num_diffusion_iters), NOMAD_ACTION_STATS, 1e-4, train=False,
         )
 
-    (loss, aux), grads = jax.jit(jax.value_and_grad(fn, has_aux=True))(seed0_params)
+    (_, aux), grads = jax.jit(jax.value_and_grad(fn, has_aux=True))(params)
     return aux, grads
 
 
-@pytest.mark.parametrize(
-    "ours, theirs",
-    [
-        ("naction", "loss_naction"),
-        ("noisy_action", "loss_noisy_action"),
-        ("context", "loss_obsgoal_cond"),
-        ("dist_pred", "loss_dist_pred"),
-        ("noise_pred", "loss_noise_pred"),
-        ("dist_loss", "loss_dist"),
-        ("diffusion_loss", "loss_diffusion"),
-        ("loss", "loss_total"),
-    ],
-)
-def test_loss_values_match_reference(loss_and_grads, ref, ours, theirs):
-    aux, _ = loss_and_grads
-    assert rel_err(aux[ours], ref[theirs]) < RTOL
-
-
-def test_gradients_match_reference(loss_and_grads, ref):
-    """13 gradients spread over encoders, transformer, U-Net and distance head; error relative to each
-    reference gradient's largest entry (a packed attention bias is compared in its q, k and v parts)."""
-    _, grads = loss_and_grads
-    keys = [k[len("loss_grad__"):] for k in ref.files if k.startswith("loss_grad__")]
-    assert len(keys) == 13
-    for key in keys:
-        theirs = ref[f"loss_grad__{key}"]
-        scale = np.max(np.abs(theirs))
+def loss_parity_rows(params, ref) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    """name -> (ours, reference, absolute tolerance = RTOL * max |reference|)."""
+    aux, grads = loss_and_grads(params, ref)
+    rows = {}
+    for ours, theirs in VALUES.items():
+        reference = np.asarray(ref[theirs])
+        rows[theirs] = (np.asarray(aux[ours]), reference, RTOL * float(np.max(np.abs(reference))))
+    for name in (k for k in ref.files if k.startswith("loss_grad__")):
+        key = name[len("loss_grad__"):]
+        theirs = ref[name]
+        tol = RTOL * float(np.max(np.abs(theirs)))
         for path, expected in to_flax(key, theirs, CONFIG.mha_num_attention_heads):
             node = grads
             for p in path:
                 node = node[p]
-            assert np.max(np.abs(np.asarray(node) - expected)) / scale < RTOL, (key, path)
+            suffix = f"[{path[-2]}]" if key.endswith("in_proj_bias") else ""
+            rows[f"{name}{suffix}"] = (np.asarray(node), expected, tol)
+    return rows
+
+
+@pytest.fixture(scope="module")
+def rows(seed0_params, ref):
+    return loss_parity_rows(seed0_params, ref)
+
+
+def test_every_loss_array_and_the_13_gradients_are_compared(rows, ref):
+    grads = {k.split("[")[0] for k in rows if k.startswith("loss_grad__")}
+    assert len(grads) == 13 and grads == {k for k in ref.files if k.startswith("loss_grad__")}
+    assert set(VALUES.values()) <= rows.keys()
+
+
+def test_loss_values_and_gradients_match_reference(rows):
+    for name, (ours, reference, tol) in rows.items():
+        assert ours.shape == reference.shape, name
+        assert float(np.max(np.abs(ours - reference))) < tol, name

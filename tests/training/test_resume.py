@@ -14,6 +14,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 from train_runs import (
     REFERENCE_SETS,
     REFERENCE_STEPS,
@@ -33,6 +34,7 @@ STEPS = REFERENCE_STEPS
 SETS = REFERENCE_SETS
 
 
+@pytest.mark.slow  # three tiny runs in child processes, one killed: ~3 minutes on 2 cores
 def test_run_killed_mid_training_resumes_bitwise_identical(nomad_ft_reference, tiny_data, tmp_path):
     workdir = tmp_path / "run"
     args = train_args("nomad_ft", workdir, tiny_data, *SETS)
@@ -56,6 +58,7 @@ def test_run_killed_mid_training_resumes_bitwise_identical(nomad_ft_reference, t
         assert_bitwise_equal(restore(workdir, step)["state"], restore(nomad_ft_reference, step)["state"])
 
 
+@pytest.mark.slow
 def test_damaged_latest_checkpoint_is_reported_and_the_previous_one_used(
     nomad_ft_reference, tiny_data, tmp_path, caplog
 ):
@@ -75,6 +78,7 @@ def test_damaged_latest_checkpoint_is_reported_and_the_previous_one_used(
     assert_bitwise_equal(restore(workdir, STEPS)["state"], restore(nomad_ft_reference, STEPS)["state"])
 
 
+@pytest.mark.slow
 def test_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tiny_data, tmp_path, monkeypatch, capsys):
     poisoned_step = 3
     calls = []

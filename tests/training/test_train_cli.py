@@ -51,6 +51,7 @@ def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_m
         assert distance > 0.1
 
 
+@pytest.mark.slow  # a run with evaluation and images on: ~1.5 minutes
 def test_tensorboard_events_hold_the_expected_tags(tiny_data, tmp_path):
     workdir = tmp_path / "run"
     assert run_in_process(train_args("dcling", workdir, tiny_data, "max_steps=2")) == 0
