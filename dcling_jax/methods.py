@@ -65,6 +65,29 @@ class Method:
             params = _replace_subtree(params, prefix, nomad_params, self.name, partial_ok=True)
         return params
 
+    def param_shapes(self, config: NomadConfig) -> dict:
+        """The parameter tree's shapes and dtypes (`jax.ShapeDtypeStruct` leaves), without computing anything."""
+        obs, goal, mask, actions, step = example_inputs(config)
+        depth = obs[..., 0] if self.needs_depth else None
+        return jax.eval_shape(self.model(config).init, jax.random.key(0), obs, goal, mask, actions, step, depth)["params"]
+
+    def random_params(self, config: NomadConfig, seed: int) -> dict:
+        """Random float32 parameters drawn with numpy, without compiling `init` (benchmarks and tests, where only
+        shapes matter): kernels N(0, 1 / fan_in), biases 0.1 N(0, 1), norm scales 1 + 0.1 N(0, 1). Unlike `init`,
+        D-CLING's zero projections come out random too (as after training)."""
+        rng = np.random.default_rng(seed)
+        flat = {}
+        for name, leaf in traverse_util.flatten_dict(self.param_shapes(config), sep="/").items():
+            z = rng.standard_normal(leaf.shape)
+            if name.endswith("scale"):
+                value = 1.0 + 0.1 * z
+            elif name.endswith("bias"):
+                value = 0.1 * z
+            else:
+                value = z / np.sqrt(max(int(np.prod(leaf.shape[:-1])), 1))
+            flat[name] = value.astype(np.float32)
+        return traverse_util.unflatten_dict(flat, sep="/")
+
     def is_frozen(self, path: str) -> bool:
         for pattern, rule in self.rules:
             if re.search(pattern, path):

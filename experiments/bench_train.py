@@ -29,28 +29,6 @@ import numpy as np
 METHODS = ("nomad_ft", "nomad_ef", "dcling")
 
 
-def random_params(method, config, seed: int) -> dict:
-    """Kernels N(0, 1 / fan_in), biases N(0, 0.01), GroupNorm scales 1 + N(0, 0.01), in the model's shapes."""
-    import jax
-    from flax import traverse_util
-
-    from dcling_jax.models.nomad import example_inputs
-
-    obs, goal, mask, actions, step = example_inputs(config)
-    depth = obs[..., 0] if method.needs_depth else None
-    shapes = jax.eval_shape(method.model(config).init, jax.random.key(0), obs, goal, mask, actions, step, depth)
-    rng = np.random.default_rng(seed)
-    flat = {}
-    for name, leaf in traverse_util.flatten_dict(shapes["params"], sep="/").items():
-        z = rng.standard_normal(leaf.shape)
-        if name.endswith("scale"):
-            value = 1.0 + 0.1 * z
-        elif name.endswith("bias"):
-            value = 0.1 * z
-        else:
-            value = z / np.sqrt(max(int(np.prod(leaf.shape[:-1])), 1))
-        flat[name] = value.astype(np.float32)
-    return traverse_util.unflatten_dict(flat, sep="/")
 
 
 def random_batch(config, batch: int, seed: int) -> dict:
@@ -82,7 +60,7 @@ def bench_one(name: str, batch: int, steps: int, warmup: int, width_mult: float,
 
     config = NomadConfig(width_mult=width_mult, depth_mult=width_mult, image_size=(image_size, image_size))
     method = get_method(name)
-    frozen, trainable = method.split(random_params(method, config, seed=0))
+    frozen, trainable = method.split(method.random_params(config, seed=0))
     n_train, n_frozen = method.log_parameter_counts(frozen, trainable)
     tx = adamw(1e-4)
     steps_fn = make_steps(method, config, tx, ddpm_schedule(config.num_diffusion_iters), NOMAD_ACTION_STATS, LossConfig())

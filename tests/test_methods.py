@@ -25,7 +25,6 @@ from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.methods import get_method
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.models import dcling, early_fusion
-from dcling_jax.models.nomad import example_inputs
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.unet1d import block_widths
 from dcling_jax.training.loss import LossConfig
@@ -51,25 +50,12 @@ def n_params(tree) -> int:
 
 
 def param_shapes(method_name: str, config: NomadConfig) -> dict:
-    method = get_method(method_name)
-    obs, goal, mask, actions, step = example_inputs(config)
-    depth = obs[..., 0] if method.needs_depth else None
-    return jax.eval_shape(method.model(config).init, jax.random.key(0), obs, goal, mask, actions, step, depth)["params"]
+    return get_method(method_name).param_shapes(config)
 
 
 def random_nomad_params(config: NomadConfig, seed: int) -> dict:
-    """A random 'pre-trained' NoMaD: kernels N(0, 1/fan_in), biases N(0, 0.01), norm scales 1 + N(0, 0.01)."""
-    rng = np.random.default_rng(seed)
-    flat = {}
-    for name, leaf in traverse_util.flatten_dict(param_shapes("nomad", config), sep="/").items():
-        z = rng.standard_normal(leaf.shape)
-        if name.endswith("scale"):
-            flat[name] = 1.0 + 0.1 * z
-        elif name.endswith("bias"):
-            flat[name] = 0.1 * z
-        else:
-            flat[name] = z / np.sqrt(max(int(np.prod(leaf.shape[:-1])), 1))
-    return traverse_util.unflatten_dict({k: v.astype(np.float32) for k, v in flat.items()}, sep="/")
+    """A random 'pre-trained' NoMaD."""
+    return get_method("nomad").random_params(config, seed)
 
 
 def random_inputs(seed: int, goal_mask, timesteps, depth_scale: float) -> dict:

@@ -17,7 +17,6 @@ from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.methods import get_method
 from dcling_jax.models.config import NomadConfig
-from dcling_jax.models.nomad import example_inputs
 from dcling_jax.training.loss import LossConfig
 from dcling_jax.training.optim import adamw
 from dcling_jax.training.state import TrainState
@@ -37,19 +36,7 @@ METHOD = get_method("nomad_ft")
 
 
 def random_params(seed: int) -> dict:
-    obs, goal, mask, actions, step = example_inputs(TINY)
-    shapes = jax.eval_shape(METHOD.model(TINY).init, jax.random.key(0), obs, goal, mask, actions, step, None)
-    rng = np.random.default_rng(seed)
-    flat = {}
-    for name, leaf in traverse_util.flatten_dict(shapes["params"], sep="/").items():
-        z = rng.standard_normal(leaf.shape)
-        if name.endswith("scale"):
-            flat[name] = 1.0 + 0.1 * z
-        elif name.endswith("bias"):
-            flat[name] = 0.1 * z
-        else:
-            flat[name] = z / np.sqrt(max(int(np.prod(leaf.shape[:-1])), 1))
-    return traverse_util.unflatten_dict({k: v.astype(np.float32) for k, v in flat.items()}, sep="/")
+    return METHOD.random_params(TINY, seed)
 
 
 def random_batch(seed: int) -> dict:
