@@ -5,7 +5,7 @@ Each method runs in its own child process, so that its peak resident set size (`
 random draws in the shapes of `jax.eval_shape(model.init)` (the values do not change the cost, and drawing them
 needs no compilation); the batch is random uint8 images, depth in [0, 1], waypoints and labels. The optimiser is
 AdamW at a constant learning rate. Times are wall-clock seconds on whatever devices JAX uses (here, the CPU);
-compile time is `lower(...).compile()` of the whole jitted train step.
+compile time is `lower(...).compile()` of the whole jitted train step; flops are XLA's cost analysis of it.
 
     python experiments/bench_train.py [--methods nomad_ft nomad_ef dcling] [--batch 32] [--steps 3]
         [--warmup 1] [--width-mult 1.0] [--image-size 96]
@@ -71,6 +71,8 @@ def bench_one(name: str, batch: int, steps: int, warmup: int, width_mult: float,
     start = time.perf_counter()
     train_step = steps_fn.train_step.lower(frozen, state, data).compile()
     compile_s = time.perf_counter() - start
+    cost = train_step.cost_analysis()
+    flops = float((cost[0] if isinstance(cost, list) else cost).get("flops", float("nan")))
 
     times = []
     for _ in range(warmup + steps):
@@ -86,6 +88,7 @@ def bench_one(name: str, batch: int, steps: int, warmup: int, width_mult: float,
         "trainable": n_train,
         "frozen": n_frozen,
         "compile_s": compile_s,
+        "flops": flops,
         "step_s": statistics.median(times[warmup:]),
         "step_times_s": times,
         "peak_rss_gib": peak_kib / 2**20,
@@ -121,16 +124,16 @@ def main() -> None:
 
     print(f"\nbatch {args.batch}, {args.image_size}x{args.image_size}, width/depth mult {args.width_mult}, "
           f"median of {args.steps} steps after {args.warmup} warm-up; peak = ru_maxrss of the method's process")
-    print(f"{'method':<10} {'trainable':>12} {'frozen':>12} {'compile s':>10} {'step s':>8} {'peak GiB':>9}")
+    print(f"{'method':<10} {'trainable':>12} {'frozen':>12} {'compile s':>10} {'flops':>9} {'step s':>8} {'peak GiB':>9}")
     for r in rows:
         print(f"{r['method']:<10} {r['trainable']:>12,} {r['frozen']:>12,} {r['compile_s']:>10.1f} "
-              f"{r['step_s']:>8.2f} {r['peak_rss_gib']:>9.2f}")
+              f"{r['flops']:>9.2e} {r['step_s']:>8.2f} {r['peak_rss_gib']:>9.2f}")
     base = next((r for r in rows if r["method"] == "nomad_ft"), None)
     if base is not None:
         for r in rows:
             if r is not base:
                 print(f"{r['method']}/nomad_ft: step {r['step_s'] / base['step_s']:.2f}x, "
-                      f"memory {r['peak_rss_gib'] / base['peak_rss_gib']:.2f}x")
+                      f"flops {r['flops'] / base['flops']:.2f}x, memory {r['peak_rss_gib'] / base['peak_rss_gib']:.2f}x")
 
 
 if __name__ == "__main__":

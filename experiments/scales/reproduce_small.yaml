@@ -2,7 +2,9 @@
 # The *_small.yaml model (EfficientNet-B0 at width 0.5 and depth 0.5, 64x64 inputs, a 2-layer transformer of
 # width 128), 40 trajectories per pre-training domain and 60 in the office at 96x72, pre-training for 1500 steps
 # and each fine-tuning for 600 steps at batch 32, the paper's 100 offline sequences per dataset, 3 trials per
-# closed-loop scenario.
+# closed-loop scenario. The learning rates are raised for the short runs (pre-training 5e-4 instead of 1e-4,
+# fine-tuning 2.5e-4 instead of the paper's 2.5e-5, the same for all four methods): at the paper's rates 600 steps
+# move the fine-tuned weights by at most about 0.015 each, too little for any method to learn the office.
 # Cost: planned for under 3 hours on a 2-core CPU (about 0.5 s per small-model step, D-CLING's two copies
 #       about twice that; closed-loop episodes at a few policy steps per second); not yet timed end to end.
 seed: 0
@@ -12,7 +14,7 @@ trajectories:
   office: 60
 pretrain:
   config: nomad_pretrain_small.yaml
-  overrides: [max_steps=1500, num_workers=0, eval_every_steps=500, eval_max_batches=4, image_log_freq=500,
+  overrides: [max_steps=1500, lr=5.0e-4, num_workers=0, eval_every_steps=500, eval_max_batches=4, image_log_freq=500,
               checkpoint.save_every_steps=250]
 finetune:
   configs:
@@ -20,7 +22,7 @@ finetune:
     nomad_ef: nomad_ef_small.yaml
     dcling_rgb: dcling_rgb_small.yaml
     dcling: dcling_small.yaml
-  overrides: [max_steps=600, num_workers=0, eval_every_steps=200, eval_max_batches=4, image_log_freq=200,
+  overrides: [max_steps=600, lr=2.5e-4, num_workers=0, eval_every_steps=200, eval_max_batches=4, image_log_freq=200,
               checkpoint.save_every_steps=200]
 offline:
   sequences: 100
