@@ -5,8 +5,8 @@
 # closed-loop scenario. The learning rates are raised for the short runs (pre-training 5e-4 instead of 1e-4,
 # fine-tuning 2.5e-4 instead of the paper's 2.5e-5, the same for all four methods): at the paper's rates 600 steps
 # move the fine-tuned weights by at most about 0.015 each, too little for any method to learn the office.
-# Cost: planned for under 3 hours on a 2-core CPU (about 0.5 s per small-model step, D-CLING's two copies
-#       about twice that; closed-loop episodes at a few policy steps per second); not yet timed end to end.
+# Cost: 1 h 49 min measured on a 2-core CPU with other jobs part of the time (about 1 h 15 min alone): 0.6-1 s
+#       per training step, D-CLING about 1.2x that; results and discussion in experiments/RESULTS.md.
 seed: 0
 image_size: [96, 72]
 trajectories:

@@ -1,0 +1,46 @@
+scale: small
+init: null
+config:
+  seed: 0
+  image_size:
+  - 96
+  - 72
+  trajectories:
+    pretrain: 40
+    office: 60
+  pretrain:
+    config: nomad_pretrain_small.yaml
+    overrides:
+    - max_steps=1500
+    - lr=5.0e-4
+    - num_workers=0
+    - eval_every_steps=500
+    - eval_max_batches=4
+    - image_log_freq=500
+    - checkpoint.save_every_steps=250
+  finetune:
+    configs:
+      nomad_ft: nomad_ft_small.yaml
+      nomad_ef: nomad_ef_small.yaml
+      dcling_rgb: dcling_rgb_small.yaml
+      dcling: dcling_small.yaml
+    overrides:
+    - max_steps=600
+    - lr=2.5e-4
+    - num_workers=0
+    - eval_every_steps=200
+    - eval_max_batches=4
+    - image_log_freq=200
+    - checkpoint.save_every_steps=200
+  offline:
+    sequences: 100
+    num_samples: 1
+    batch_size: 20
+    ndtw_threshold_m: 0.5
+  diversity:
+    samples: 20
+  figure5:
+    sequences: 4
+  closed_loop:
+    trials: 3
+    max_steps: null
