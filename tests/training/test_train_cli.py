@@ -23,8 +23,17 @@ TWO_STEPS = ("max_steps=2", *QUIET)
 LR = 1e-3  # the tiny configs' lr
 
 
-@pytest.mark.parametrize("with_init", [False, True], ids=["scratch", "init"])
-@pytest.mark.parametrize("method", METHODS)
+# Every method with --init in the default run; from scratch (about 100 s each: init and train step compile for
+# the fresh parameters) only nomad_ft, which is NoMaD pre-training, and the other three under -m slow.
+CASES = [
+    pytest.param(method, with_init, id=f"{method}-{'init' if with_init else 'scratch'}",
+                 marks=() if with_init or method == "nomad_ft" else pytest.mark.slow)
+    for with_init in (False, True)
+    for method in METHODS
+]
+
+
+@pytest.mark.parametrize("method, with_init", CASES)
 def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_model, tmp_path, capsys):
     workdir = tmp_path / method
     init = tiny_nomad_model if with_init else None
