@@ -23,11 +23,12 @@ TWO_STEPS = ("max_steps=2", *QUIET)
 LR = 1e-3  # the tiny configs' lr
 
 
-# Every method with --init in the default run; from scratch (about 100 s each: init and train step compile for
-# the fresh parameters) only nomad_ft, which is NoMaD pre-training, and the other three under -m slow.
+# Each case compiles its method's train step (about 100 s on 2 cores). The default run keeps NoMaD (from scratch,
+# as in pre-training, and with --init) and D-CLING with --init; the other cases run under -m slow.
+DEFAULT_CASES = {("nomad_ft", False), ("nomad_ft", True), ("dcling", True)}
 CASES = [
     pytest.param(method, with_init, id=f"{method}-{'init' if with_init else 'scratch'}",
-                 marks=() if with_init or method == "nomad_ft" else pytest.mark.slow)
+                 marks=() if (method, with_init) in DEFAULT_CASES else pytest.mark.slow)
     for with_init in (False, True)
     for method in METHODS
 ]
