@@ -22,27 +22,18 @@ import time
 
 import jax
 import numpy as np
-from flax import traverse_util
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.methods import get_method
 from dcling_jax.models.config import NomadConfig
-from dcling_jax.models.nomad import example_inputs
 from dcling_jax.navigation.policy import Policy
 from dcling_jax.navigation.topomap import Navigator
 
 
 def random_policy(config: NomadConfig) -> Policy:
-    """NoMaD with random weights (kernels N(0, 1/fan_in)), drawn into `eval_shape`'s shapes without compiling."""
+    """NoMaD with random weights (`Method.random_params`: drawn into the parameter shapes without compiling)."""
     method = get_method("nomad")
-    shapes = jax.eval_shape(method.model(config).init, jax.random.key(0), *example_inputs(config))
-    rng = np.random.default_rng(0)
-    flat = {}
-    for name, leaf in traverse_util.flatten_dict(shapes["params"], sep="/").items():
-        z = rng.standard_normal(leaf.shape)
-        scale = 0.1 if name.endswith(("bias", "scale")) else 1 / np.sqrt(max(int(np.prod(leaf.shape[:-1])), 1))
-        flat[name] = (z * scale + name.endswith("scale")).astype(np.float32)
-    return Policy(method, config, traverse_util.unflatten_dict(flat, sep="/"), NOMAD_ACTION_STATS)
+    return Policy(method, config, method.random_params(config, seed=0), NOMAD_ACTION_STATS)
 
 
 def measure(name: str, call, calls: int) -> dict:

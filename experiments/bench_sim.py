@@ -23,11 +23,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from dcling_jax.actions import NOMAD_ACTION_STATS
+from bench_inference import random_policy
+
 from dcling_jax.data.format import list_trajectories, read_traj_data
-from dcling_jax.methods import get_method
 from dcling_jax.models.config import NomadConfig
-from dcling_jax.navigation.policy import Policy
 from dcling_jax.navigation.topomap import NavigatorController
 from dcling_jax.sim.episodes import ExpertController, build_topomap, run_episode
 from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ, generate_dataset
@@ -77,10 +76,7 @@ def nomad_controller(checkpoint: Path | None) -> tuple[NavigatorController, str]
     """The navigator on CKPT's policy, or on a full-size NoMaD with random weights."""
     if checkpoint is not None:
         return NavigatorController.from_checkpoint(checkpoint, max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ), str(checkpoint)
-    config = NomadConfig()
-    method = get_method("nomad")
-    policy = Policy(method, config, method.random_params(config, seed=0), NOMAD_ACTION_STATS)
-    return NavigatorController(policy, max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ), "NoMaD full size, random weights"
+    return NavigatorController(random_policy(NomadConfig()), max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ), "NoMaD full size, random weights"
 
 
 def main() -> None:
