@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 from convert.layout import POS_ENC_KEY, Entry, to_flax, to_torch, torch_layout
+from dcling_jax.errors import UserError
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.nomad import init_params
 from dcling_jax.nn.transformer import sinusoid_table
@@ -25,7 +26,7 @@ POS_ENC_ATOL = 1e-6
 MAX_LISTED = 8
 
 
-class ConversionError(ValueError):
+class ConversionError(UserError, ValueError):
     """A checkpoint that cannot be converted; the message names the file and what is wrong with it."""
 
 

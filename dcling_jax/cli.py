@@ -1,6 +1,6 @@
 """The `dcling` command.
 
-Each room of the package contributes its own sub-commands through an `add_commands(subparsers)`
+Each part of the package contributes its own sub-commands through an `add_commands(subparsers)`
 function in its `commands.py`; heavy imports happen inside the command handlers, so `dcling --help`
 is fast and works without the optional extras.
 """
@@ -32,8 +32,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. A `UserError` (bad input) prints one line and exits 2; any other error is a bug and
+    keeps its traceback."""
+    from dcling_jax.errors import UserError
+
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except UserError as err:
+        print(f"{parser_prog(args)}: {err}", file=sys.stderr)
+        return 2
+
+
+def parser_prog(args: argparse.Namespace) -> str:
+    """`dcling train`, `dcling data check`, ...: the command as typed, for the first word of an error line."""
+    words = ["dcling", args.command]
+    for key in ("data_command", "eval_command", "sim_command"):
+        if getattr(args, key, None):
+            words.append(getattr(args, key))
+    return " ".join(words)
 
 
 if __name__ == "__main__":

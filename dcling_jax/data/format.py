@@ -28,6 +28,8 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
+from dcling_jax.errors import UserError
+
 TRAJ_DATA = "traj_data.pkl"
 DEPTH_DIR = "depth"
 DEPTH_META = "depth.json"
@@ -36,7 +38,7 @@ DEPTH_KINDS = ("metric", "relative")
 MAX_DEPTH_PNG = 65535
 
 
-class DatasetError(ValueError):
+class DatasetError(UserError, ValueError):
     """A dataset file is missing or malformed: `path` names the file, `detail` says what is wrong and what to do."""
 
     def __init__(self, path: str | Path, detail: str):
@@ -45,7 +47,7 @@ class DatasetError(ValueError):
         self.detail = detail
 
 
-class InvalidDatasetError(ValueError):
+class InvalidDatasetError(UserError, ValueError):
     """`validate_dataset` found problems; the message is the full report."""
 
 

@@ -40,6 +40,7 @@ import yaml
 
 from dcling_jax.actions import ActionStats
 from dcling_jax.data.config import DatasetSpec, dataset_specs, load_data_config
+from dcling_jax.errors import UserError
 from dcling_jax.models.config import NomadConfig
 
 METHODS = ("nomad", "nomad_ft", "nomad_ef", "dcling", "dcling_rgb")
@@ -70,7 +71,7 @@ NOMAD_KEYS_NOT_USED = {
 }
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A config file or mapping that cannot be used as it is; the message names the key and the fix."""
 
 

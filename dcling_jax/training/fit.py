@@ -24,6 +24,7 @@ import yaml
 from dcling_jax.data.format import ensure_valid
 from dcling_jax.data.loader import make_loader
 from dcling_jax.diffusion import ddpm_schedule
+from dcling_jax.errors import UserError
 from dcling_jax.methods import get_method
 from dcling_jax.training.checkpoint import Checkpointer
 from dcling_jax.training.config import TrainConfig
@@ -48,7 +49,7 @@ from dcling_jax.training.steps import make_steps
 log = logging.getLogger(__name__)
 
 
-class NonFiniteLossError(RuntimeError):
+class NonFiniteLossError(UserError, RuntimeError):
     """The loss became NaN or Inf; the run stopped and its last good checkpoint is kept."""
 
 
