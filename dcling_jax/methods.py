@@ -48,18 +48,21 @@ class Method:
     nomad_prefix: tuple[str, ...] = ()
     copies: tuple[tuple[str, ...], ...] = ()
     description: str = ""
+    needs_pretrained: bool = False
+    """Training it from a random initialisation is a wrong experiment (it freezes or fuses with a random
+    "NoMaD"), so `fit` refuses to start it without pre-trained NoMaD parameters."""
 
     def model(self, config: NomadConfig) -> nn.Module:
         return self.build(config)
 
     def init(self, config: NomadConfig, key: jax.Array, nomad_params: dict | None = None) -> dict:
-        """Fresh parameters; with `nomad_params`, the pre-trained NoMaD (and its copies) put in place."""
+        """Fresh parameters with `nomad_params`, the pre-trained NoMaD, put in place; without it, the fresh NoMaD
+        part. Either way the copies start equal to the NoMaD part."""
         obs, goal, mask, actions, step = example_inputs(config)
         depth = obs[..., 0] if self.needs_depth else None
-        params = jax.jit(self.model(config).init)(key, obs, goal, mask, actions, step, depth)["params"]
-        params = jax.tree.map(np.asarray, params)
+        params = jax.tree.map(np.asarray, jax.jit(self.model(config).init)(key, obs, goal, mask, actions, step, depth)["params"])
         if nomad_params is None:
-            return params
+            nomad_params = _subtree(params, self.nomad_prefix)
         params = _replace_subtree(params, self.nomad_prefix, nomad_params, self.name, partial_ok=False)
         for prefix in self.copies:
             params = _replace_subtree(params, prefix, nomad_params, self.name, partial_ok=True)
@@ -125,6 +128,12 @@ class Method:
         return model.apply({"params": params}, context, method=model.predict_distance)
 
 
+def _subtree(params: dict, prefix: tuple[str, ...]) -> dict:
+    for key in prefix:
+        params = params[key]
+    return params
+
+
 def _replace_subtree(params: dict, prefix: tuple[str, ...], subtree: dict, method: str, partial_ok: bool) -> dict:
     """Copy of `params` with the subtree at `prefix` taken from `subtree`; shapes must match exactly.
 
@@ -160,6 +169,7 @@ METHODS: dict[str, Method] = {
             needs_depth=True,
             nomad_prefix=("nomad",),
             description="early-fusion RGB-D",
+            needs_pretrained=True,
         ),
         Method(
             "dcling",
@@ -169,6 +179,7 @@ METHODS: dict[str, Method] = {
             nomad_prefix=("rgb",),
             copies=(("depth",),),
             description="D-CLING (RGB-D control copy)",
+            needs_pretrained=True,
         ),
         Method(
             "dcling_rgb",
@@ -178,6 +189,7 @@ METHODS: dict[str, Method] = {
             nomad_prefix=("rgb",),
             copies=(("depth",),),
             description="D-CLING, RGB-only control copy",
+            needs_pretrained=True,
         ),
     )
 }

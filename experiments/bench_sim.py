@@ -34,7 +34,7 @@ from dcling_jax.sim.scenes import DOMAINS, make_scenario_scene
 
 
 def bench_generation(domain: str, trajectories: int, size: tuple[int, int], out: Path) -> dict:
-    generate_dataset(domain, 1, 999, out / "warmup", size, progress=False)
+    generate_dataset(domain, 1, 999, out / f"warmup_{domain}", size, progress=False)
     wall, cpu = time.perf_counter(), time.process_time()
     folder = generate_dataset(domain, trajectories, 0, out / domain, size, progress=False)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu

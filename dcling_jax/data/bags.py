@@ -10,13 +10,15 @@ and every topic has a message, the latest messages form a sample.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
-from dcling_jax.data.format import write_trajectory
+from dcling_jax.data.format import DatasetError, is_trajectory_folder, write_trajectory
+from dcling_jax.errors import check_output
 
 _CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "16UC1": 1, "mono16": 1, "32FC1": 1}
 _DTYPES = {"16UC1": np.uint16, "mono16": np.uint16, "32FC1": np.float32}
@@ -71,13 +73,19 @@ def odometry_xy_yaw(msg) -> tuple[float, float, float]:
 
 
 def import_bag(bag: str | Path, out_folder: str | Path, image_topic: str, odom_topic: str, depth_topic: str | None = None,
-               rate_hz: float = 4.0, name: str | None = None, progress: bool = True) -> Path:
+               rate_hz: float = 4.0, name: str | None = None, progress: bool = True, force: bool = False) -> Path:
     """Read `bag` (a ROS 1 .bag file or a ROS 2 bag folder) and write it as trajectory `name` (default: the bag's
-    name) under `out_folder`. Returns the trajectory folder."""
+    name) under `out_folder`. Returns the trajectory folder.
+
+    An existing trajectory folder of that name is refused (UserError) unless `force`, and even then replaced only
+    when it holds just what `write_trajectory` writes; it is removed whole, after the bag has been read, so that
+    no frame of the old trajectory stays beside the new one."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     bag = Path(bag)
+    traj_dir = Path(out_folder) / (name or bag.stem)
+    check_output(traj_dir, force, what="trajectory folder", ours=is_trajectory_folder)  # before the long read
     topics = [image_topic, odom_topic] + ([depth_topic] if depth_topic else [])
     latest: dict[str, object] = {}
     frames, poses, depths = [], [], []
@@ -85,7 +93,7 @@ def import_bag(bag: str | Path, out_folder: str | Path, image_topic: str, odom_t
         connections = [c for c in reader.connections if c.topic in topics]
         absent = sorted(set(topics) - {c.topic for c in connections})
         if absent:
-            raise ValueError(f"{bag}: no topics {absent}; the bag has {sorted({c.topic for c in reader.connections})}")
+            raise DatasetError(bag, f"no topics {absent}; the bag has {sorted({c.topic for c in reader.connections})}")
         last_sample_ns = None
         for connection, timestamp, raw in tqdm(reader.messages(connections=connections), desc=bag.name, unit="msg", disable=not progress):
             latest[connection.topic] = reader.deserialize(raw, connection.msgtype)
@@ -98,7 +106,9 @@ def import_bag(bag: str | Path, out_folder: str | Path, image_topic: str, odom_t
                     depths.append(decode_depth_m(latest[depth_topic]))
                 last_sample_ns = timestamp
     if not frames:
-        raise ValueError(f"{bag}: no samples at {rate_hz} Hz; the bag is too short or a topic never publishes")
+        raise DatasetError(bag, f"no samples at {rate_hz} Hz; the bag is too short or a topic never publishes")
     poses = np.array(poses)
-    return write_trajectory(out_folder, name or bag.stem, np.stack(frames), poses[:, :2], poses[:, 2],
+    if check_output(traj_dir, force, what="trajectory folder", ours=is_trajectory_folder):  # again: the read took a while
+        shutil.rmtree(traj_dir)
+    return write_trajectory(out_folder, traj_dir.name, np.stack(frames), poses[:, :2], poses[:, 2],
                             np.stack(depths) if depth_topic else None, f"rosbag {depth_topic}" if depth_topic else "")

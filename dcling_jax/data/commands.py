@@ -19,7 +19,7 @@ def _split(args) -> int:
 
     name = args.name or Path(args.dir).resolve().name
     out = Path(args.out) / name
-    train, test = make_split(args.dir, out, args.split, args.seed)
+    train, test = make_split(args.dir, out, args.split, args.seed, force=args.force)
     print(f"{name}: {len(train)} train and {len(test)} test trajectories written to {out}/{{train,test}}/traj_names.txt")
     return 0
 
@@ -35,7 +35,7 @@ def _add_depth(args) -> int:
 def _import_bag(args) -> int:
     from dcling_jax.data.bags import import_bag
 
-    traj = import_bag(args.bag, args.out, args.image_topic, args.odom_topic, args.depth_topic, args.rate, args.name)
+    traj = import_bag(args.bag, args.out, args.image_topic, args.odom_topic, args.depth_topic, args.rate, args.name, force=args.force)
     print(f"wrote {traj}")
     return 0
 
@@ -56,6 +56,7 @@ def add_commands(subparsers) -> None:
     split.add_argument("--name", help="dataset name (default: the folder's name)")
     split.add_argument("-s", "--split", type=float, default=0.8, help="fraction of trajectories for training")
     split.add_argument("--seed", type=int, default=0)
+    split.add_argument("--force", action="store_true", help="replace an existing split (only folders holding just traj_names.txt)")
     split.set_defaults(func=_split)
 
     depth = commands.add_parser("add-depth", help="estimate depth for frames without it (Depth Anything, local model)")
@@ -73,4 +74,5 @@ def add_commands(subparsers) -> None:
     bag.add_argument("--depth-topic")
     bag.add_argument("--rate", type=float, default=4.0, help="sampling rate in Hz (default 4, as process_bags)")
     bag.add_argument("--name", help="trajectory name (default: the bag's name)")
+    bag.add_argument("--force", action="store_true", help="replace an existing trajectory folder of that name (only one dcling wrote)")
     bag.set_defaults(func=_import_bag)

@@ -27,6 +27,7 @@ from pathlib import Path
 import yaml
 
 from dcling_jax.actions import ActionStats
+from dcling_jax.data.format import DatasetError
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
@@ -36,23 +37,36 @@ class DataConfig:
     action_stats: ActionStats = dataclasses.field(default_factory=ActionStats)
 
 
+def _positive_number(value, path, key: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if not number > 0 or number == float("inf"):
+        raise DatasetError(path, f"{key} must be a positive number of metres, got {value!r}")
+    return number
+
+
 def load_data_config(path: str | Path) -> DataConfig:
-    """Read a data_config.yaml. Raises ValueError naming the file and key for anything malformed."""
-    with open(path) as f:
-        raw = yaml.safe_load(f) or {}
+    """Read a data_config.yaml. Raises DatasetError naming the file and key for anything malformed."""
+    try:
+        with open(path) as f:
+            raw = yaml.safe_load(f) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise DatasetError(path, f"cannot read the data config ({type(err).__name__}: {str(err).splitlines()[0]})") from None
     if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a mapping of dataset names (and action_stats)")
+        raise DatasetError(path, "expected a mapping of dataset names (and action_stats)")
     spacing = {}
     for name, block in raw.items():
         if name == "action_stats":
             continue
         if not isinstance(block, dict) or "metric_waypoint_spacing" not in block:
-            raise ValueError(f"{path}: dataset {name!r} needs a metric_waypoint_spacing (metres per frame)")
-        spacing[name] = float(block["metric_waypoint_spacing"])
+            raise DatasetError(path, f"dataset {name!r} needs a metric_waypoint_spacing (metres per frame)")
+        spacing[name] = _positive_number(block["metric_waypoint_spacing"], path, f"{name}.metric_waypoint_spacing")
     try:
         stats = ActionStats.from_dict(raw["action_stats"]) if "action_stats" in raw else ActionStats()
     except (KeyError, TypeError, ValueError) as err:
-        raise ValueError(f"{path}: action_stats must have min and max lists of 2 numbers ({err})") from None
+        raise DatasetError(path, f"action_stats must have min and max lists of 2 numbers ({err})") from None
     return DataConfig(metric_waypoint_spacing=spacing, action_stats=stats)
 
 
@@ -75,9 +89,9 @@ class DatasetSpec:
 
     def __post_init__(self):
         if self.waypoint_spacing < 1 or self.end_slack < 0:
-            raise ValueError(f"dataset {self.name}: waypoint_spacing must be >= 1 and end_slack >= 0")
+            raise DatasetError(f"datasets.{self.name}", "waypoint_spacing must be >= 1 and end_slack >= 0")
         if not self.weight > 0 or not self.metric_waypoint_spacing > 0:
-            raise ValueError(f"dataset {self.name}: weight and metric_waypoint_spacing must be positive")
+            raise DatasetError(f"datasets.{self.name}", "weight and metric_waypoint_spacing must be positive")
 
     def split_folder(self, split: str) -> str:
         """The split folder for 'train' or 'test'; raises if the spec has none."""
@@ -85,7 +99,7 @@ class DatasetSpec:
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
         folder = self.train_split if split == "train" else self.test_split
         if folder is None:
-            raise ValueError(f"dataset {self.name} has no {split!r} split folder; set `{split}:` in its config")
+            raise DatasetError(f"datasets.{self.name}", f"no {split!r} split folder; set `{split}:` in its config")
         return folder
 
 
@@ -101,10 +115,10 @@ def dataset_specs(datasets: dict, data_config: DataConfig | None = None) -> list
         values = {_YAML_KEYS.get(k, k): v for k, v in dict(block).items()}
         unknown = sorted(set(values) - fields)
         if unknown:
-            raise ValueError(f"dataset {name}: unknown keys {unknown}; valid keys are {sorted(fields - {'name'})}")
+            raise DatasetError(f"datasets.{name}", f"unknown keys {unknown}; valid keys are {sorted(fields - {'name'})}")
         if "metric_waypoint_spacing" not in values:
             if data_config is None or name not in data_config.metric_waypoint_spacing:
-                raise ValueError(f"dataset {name}: no metric_waypoint_spacing in its block or in the data config")
+                raise DatasetError(f"datasets.{name}", "no metric_waypoint_spacing in its block or in the data config")
             values["metric_waypoint_spacing"] = data_config.metric_waypoint_spacing[name]
         specs.append(DatasetSpec(name=name, **values))
     return specs

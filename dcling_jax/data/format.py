@@ -28,7 +28,8 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from dcling_jax.errors import UserError
+from dcling_jax.errors import UserError, check_output
+from dcling_jax.safe_pickle import RefusedGlobal, unpickle
 
 TRAJ_DATA = "traj_data.pkl"
 DEPTH_DIR = "depth"
@@ -36,6 +37,7 @@ DEPTH_META = "depth.json"
 SPLIT_FILE = "traj_names.txt"
 DEPTH_KINDS = ("metric", "relative")
 MAX_DEPTH_PNG = 65535
+MAX_MEDIAN_STEP_M = 5.0  # see validate_trajectory
 
 
 class DatasetError(UserError, ValueError):
@@ -81,19 +83,30 @@ def depth_path(traj_dir: Path, index: int) -> Path:
 
 
 def read_traj_data(traj_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """traj_data.pkl -> positions float64 (N, 2), yaw float64 (N,). Raises DatasetError naming the file."""
+    """traj_data.pkl -> positions float64 (N, 2), yaw float64 (N,). Raises DatasetError naming the file (and the
+    key, when a value is not numbers).
+
+    The pickle is read with `safe_pickle.unpickle`: only builtins and numpy arrays, dtypes and scalars are
+    built, and a pickle that names any other global (a `__reduce__` calling `os.system`, say) is refused before
+    anything it names is imported or called."""
     path = Path(traj_dir) / TRAJ_DATA
     try:
         with open(path, "rb") as f:
-            data = pickle.load(f)
+            data = unpickle(f)
     except FileNotFoundError:
         raise DatasetError(path, f"missing; every trajectory folder needs {TRAJ_DATA}") from None
+    except RefusedGlobal as err:
+        raise DatasetError(
+            path,
+            f"refused to unpickle: it refers to {err.name}, but a {TRAJ_DATA} holds only dicts, lists, numbers, strings "
+            "and numpy arrays (loading anything else could run code); rewrite it from trusted data with write_trajectory",
+        ) from None
     except Exception as err:
         raise DatasetError(path, f"unreadable ({err}); rewrite it with write_trajectory") from None
     if not isinstance(data, dict) or "position" not in data or "yaw" not in data:
         raise DatasetError(path, "must be a dict with keys 'position' and 'yaw'")
-    positions = np.asarray(data["position"], dtype=np.float64)
-    yaw = np.asarray(data["yaw"], dtype=np.float64)
+    positions = _float_array(path, data, "position")
+    yaw = _float_array(path, data, "yaw")
     if yaw.ndim == 2 and yaw.shape[1] == 1:
         yaw = yaw[:, 0]
     if positions.ndim != 2 or positions.shape[1] != 2:
@@ -101,6 +114,14 @@ def read_traj_data(traj_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if yaw.shape != (len(positions),):
         raise DatasetError(path, f"'yaw' has shape {yaw.shape}, expected ({len(positions)},) to match 'position'")
     return positions, yaw
+
+
+def _float_array(path: Path, data: dict, key: str) -> np.ndarray:
+    """data[key] as a float64 array; DatasetError naming the file and the key when it does not hold numbers."""
+    try:
+        return np.asarray(data[key], dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise DatasetError(path, f"{key!r} does not hold numbers ({err}); it must be an array of floats") from None
 
 
 def read_depth_meta(traj_dir: str | Path) -> DepthMeta | None:
@@ -201,22 +222,68 @@ def write_split(split_folder: str | Path, names: list[str]) -> None:
 
 
 def list_trajectories(folder: str | Path) -> list[str]:
-    """Names of the sub-folders of `folder` that hold a traj_data.pkl, sorted."""
-    return sorted(p.name for p in Path(folder).iterdir() if (p / TRAJ_DATA).is_file())
+    """Names of the sub-folders of `folder` that hold a traj_data.pkl, sorted. DatasetError if `folder` is not a folder."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        problem = "is not a folder" if folder.exists() else "does not exist"
+        raise DatasetError(folder, f"dataset folder {problem}; give the folder that holds the trajectory folders")
+    return sorted(p.name for p in folder.iterdir() if (p / TRAJ_DATA).is_file())
 
 
-def make_split(data_folder: str | Path, out_folder: str | Path, train_fraction: float = 0.8, seed: int = 0) -> tuple[list[str], list[str]]:
-    """Shuffle the trajectories of `data_folder` (seeded) and write out_folder/{train,test}/traj_names.txt, the first
-    int(train_fraction * count) names going to train, as the public `data_split.py` does."""
+def is_trajectory_folder(path: Path) -> bool:
+    """Whether `path` holds only what `write_trajectory` writes (numbered frames, traj_data.pkl, depth.json and a
+    depth/ of numbered PNGs): the trajectory folders that `--force` may replace."""
+    path = Path(path)
+    if not path.is_dir():
+        return False
+    for entry in path.iterdir():
+        if entry.name == DEPTH_DIR and entry.is_dir() and not entry.is_symlink():
+            if not all(_is_numbered_file(p, ".png") for p in entry.iterdir()):
+                return False
+        elif not (_is_numbered_file(entry, ".jpg") or (entry.name in (TRAJ_DATA, DEPTH_META) and entry.is_file())):
+            return False
+    return True
+
+
+def _is_numbered_file(path: Path, suffix: str) -> bool:
+    return path.is_file() and path.suffix == suffix and path.stem.isdigit()
+
+
+def is_split_folder(path: Path) -> bool:
+    """Whether `path` is a folder holding traj_names.txt (a plain file) and nothing else: the split folders
+    `--force` may replace."""
+    path = Path(path)
+    names = path / SPLIT_FILE
+    return path.is_dir() and [p.name for p in path.iterdir()] == [SPLIT_FILE] and names.is_file() and not names.is_symlink()
+
+
+def check_train_fraction(train_fraction: float) -> None:
+    """UserError unless 0 < train_fraction <= 1."""
     if not 0.0 < train_fraction <= 1.0:
-        raise ValueError(f"train_fraction must be in (0, 1], got {train_fraction}")
+        raise UserError(
+            f"the train fraction must be in (0, 1], got {train_fraction}; give the share of trajectories for training, e.g. 0.8"
+        )
+
+
+def make_split(
+    data_folder: str | Path, out_folder: str | Path, train_fraction: float = 0.8, seed: int = 0, force: bool = False
+) -> tuple[list[str], list[str]]:
+    """Shuffle the trajectories of `data_folder` (seeded) and write out_folder/{train,test}/traj_names.txt, the first
+    int(train_fraction * count) names going to train, as the public `data_split.py` does.
+
+    An existing train/ or test/ is refused (UserError) unless `force`, and even then replaced only when it holds
+    just traj_names.txt; nothing is written until both have passed."""
+    check_train_fraction(train_fraction)
     names = list_trajectories(data_folder)
     if not names:
         raise DatasetError(data_folder, f"no trajectory folders (sub-folders with {TRAJ_DATA}) to split")
+    splits = {part: Path(out_folder) / part for part in ("train", "test")}
+    for folder in splits.values():
+        check_output(folder, force, what="split folder", ours=is_split_folder)
     random.Random(seed).shuffle(names)
     cut = int(train_fraction * len(names))
-    write_split(Path(out_folder) / "train", names[:cut])
-    write_split(Path(out_folder) / "test", names[cut:])
+    write_split(splits["train"], names[:cut])
+    write_split(splits["test"], names[cut:])
     return names[:cut], names[cut:]
 
 
@@ -241,8 +308,20 @@ def _numbered_files(folder: Path, suffix: str) -> set[int]:
     return {int(p.stem) for p in folder.glob(f"*{suffix}") if p.stem.isdigit()}
 
 
-def validate_trajectory(traj_dir: Path, require_depth: bool = False, jump_factor: float = 10.0, min_jump_m: float = 0.5) -> list[Problem]:
-    """Every problem of one trajectory folder (see `validate_dataset`)."""
+def validate_trajectory(
+    traj_dir: Path,
+    require_depth: bool = False,
+    jump_factor: float = 10.0,
+    min_jump_m: float = 0.5,
+    max_median_step_m: float = MAX_MEDIAN_STEP_M,
+) -> list[Problem]:
+    """Every problem of one trajectory folder (see `validate_dataset`).
+
+    Two odometry checks complement each other: the jump check is relative to the trajectory's median step, so it
+    finds single glitches but passes odometry scaled uniformly (in millimetres instead of metres, or by 1e30);
+    the median step, bounded by `max_median_step_m` (5 m per frame, 20 m/s at the public datasets' 4 Hz, seven
+    times the spacing of the fastest public dataset, TartanDrive's 0.72 m, and 33 times the simulator's 0.15 m),
+    catches those."""
     name = traj_dir.name
     if not traj_dir.is_dir():
         return [Problem(name, None, "listed in the split but its folder does not exist")]
@@ -257,10 +336,14 @@ def validate_trajectory(traj_dir: Path, require_depth: bool = False, jump_factor
     bad = np.flatnonzero(~np.isfinite(positions).all(axis=1) | ~np.isfinite(yaw))
     if len(bad):
         problems.append(Problem(name, TRAJ_DATA, _indices("NaN or infinite odometry at frames", bad.tolist(), n)))
-    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+    steps = np.hypot(*np.diff(positions, axis=0).T)  # hypot: no overflow to inf for positions up to ~1e307
     finite_steps = steps[np.isfinite(steps)]
     if len(finite_steps):
-        limit = max(jump_factor * float(np.median(finite_steps)), min_jump_m)
+        median = float(np.median(finite_steps))
+        if median > max_median_step_m:
+            problems.append(Problem(name, TRAJ_DATA, f"median step between frames of {median:.3g} m, implausible for a robot "
+                                    f"(at most {max_median_step_m:g} m); 'position' must be in metres (is the odometry scaled?)"))
+        limit = max(jump_factor * median, min_jump_m)
         jumps = np.flatnonzero(steps > limit) + 1
         if len(jumps):
             problems.append(Problem(name, TRAJ_DATA, _indices(f"odometry jumps more than {limit:.3g} m at frames", jumps.tolist(), n)))
@@ -312,13 +395,15 @@ def validate_dataset(
     require_depth: bool = False,
     jump_factor: float = 10.0,
     min_jump_m: float = 0.5,
+    max_median_step_m: float = MAX_MEDIAN_STEP_M,
     progress: bool = True,
 ) -> list[Problem]:
     """Check the trajectories of `folder` (those listed in split_folder/traj_names.txt, or every sub-folder).
 
     Reports: a missing folder or split file, an empty split, a listed trajectory without folder, a missing or
-    malformed traj_data.pkl, NaN/inf odometry, odometry jumps (a step longer than max(jump_factor x the median
-    step, min_jump_m)), frame count != position count, missing or undecodable frames, and for trajectories with
+    malformed or refused traj_data.pkl (a pickle naming anything but builtins and numpy arrays), NaN/inf odometry,
+    an implausible median step (more than max_median_step_m, scaled odometry), odometry jumps (a step longer than
+    max(jump_factor x the median step, min_jump_m)), frame count != position count, missing or undecodable frames, and for trajectories with
     depth (or all, with `require_depth`): depth.json, missing/unreadable/non-16-bit/wrong-size depth PNGs.
     """
     folder = Path(folder)
@@ -337,7 +422,7 @@ def validate_dataset(
             return [Problem(None, str(Path(split_folder) / SPLIT_FILE), "empty split: it lists no trajectories")]
     problems = []
     for name in tqdm(names, desc=f"checking {folder.name}", unit="traj", disable=not progress):
-        problems += validate_trajectory(folder / name, require_depth, jump_factor, min_jump_m)
+        problems += validate_trajectory(folder / name, require_depth, jump_factor, min_jump_m, max_median_step_m)
     return problems
 
 

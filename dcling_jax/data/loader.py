@@ -32,6 +32,7 @@ import grain
 import numpy as np
 
 from dcling_jax.data.config import DatasetSpec
+from dcling_jax.data.format import DatasetError
 from dcling_jax.data.sampling import SampleConfig, SplitIndex, build_index, make_sample
 
 
@@ -115,8 +116,8 @@ def make_loader(
     indexes = [build_index(spec, split, config) for spec in specs]
     empty = [index.spec.name for index in indexes if len(index) == 0]
     if empty:
-        raise ValueError(f"datasets {empty} have no samples in split {split!r}: every trajectory is shorter than "
-                         f"context ({context_size}) + prediction ({len_traj_pred}) + end_slack frames")
+        raise DatasetError(f"datasets {empty}", f"no samples in split {split!r}: every trajectory is shorter than "
+                           f"context ({context_size}) + prediction ({len_traj_pred}) + end_slack frames")
     stream, epoch = _sample_stream([len(i) for i in indexes], [s.weight for s in specs], seed, shuffle, num_epochs)
     stream = stream.random_map(BuildSample(indexes, config), seed=seed)[shard_index::shard_count]
     dataset = stream.to_iter_dataset()

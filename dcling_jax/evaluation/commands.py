@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import sys
+import json
 from pathlib import Path
 
 
@@ -22,6 +22,7 @@ def add_commands(subparsers) -> None:
     off.add_argument("--data", required=True, type=Path,
                      help="a YAML with a `datasets:` mapping (e.g. a training config) or a simulator data_config.yaml")
     off.add_argument("--out", type=Path, help="JSON file for the results")
+    off.add_argument("--force", action="store_true", help="replace --out if it holds results of an earlier run")
     off.add_argument("--sequences", type=int, default=100, help="test sequences per dataset (default 100)")
     off.add_argument("--samples", type=int, default=1, help="samples per sequence; >1 adds min-over-samples metrics")
     off.add_argument("--seed", type=int, default=0)
@@ -40,22 +41,28 @@ def _row_names(paths: list[Path]) -> list[str]:
     return names
 
 
+def _is_results_file(path: Path) -> bool:
+    """A file `write_results` could have written: JSON mapping row names to per-dataset mappings."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(data, dict) and all(isinstance(v, dict) for v in data.values())
+
+
 def run_offline(args: argparse.Namespace) -> int:
-    from dcling_jax.data.format import DatasetError
+    from dcling_jax.errors import UserError, check_output
     from dcling_jax.evaluation import offline
     from dcling_jax.navigation.policy import Policy
 
     threshold = offline.NDTW_THRESHOLD_M if args.ndtw_threshold is None else args.ndtw_threshold
     if args.sequences < 1 or args.samples < 1 or not threshold > 0:
-        print("dcling eval offline: --sequences and --samples must be >= 1 and --ndtw-threshold > 0", file=sys.stderr)
-        return 2
-    try:
-        specs = offline.benchmark_specs(args.data)
-        policies = {name: Policy.from_checkpoint(path) for name, path in zip(_row_names(args.checkpoint), args.checkpoint)}
-        results, _ = offline.run_benchmark(policies, specs, args.sequences, args.seed, args.samples, threshold)
-    except (DatasetError, FileNotFoundError, ValueError) as err:
-        print(f"dcling eval offline: {err}", file=sys.stderr)
-        return 2
+        raise UserError("--sequences and --samples must be >= 1 and --ndtw-threshold > 0")
+    if args.out:
+        check_output(args.out, args.force, what="results file", ours=lambda p: p.is_file() and _is_results_file(p))
+    specs = offline.benchmark_specs(args.data)
+    policies = {name: Policy.from_checkpoint(path) for name, path in zip(_row_names(args.checkpoint), args.checkpoint)}
+    results, _ = offline.run_benchmark(policies, specs, args.sequences, args.seed, args.samples, threshold)
     metrics = offline.TABLE_METRICS + ("ndtw",) + (("min_ade", "min_fde", "min_dtw") if args.samples > 1 else ())
     print(offline.format_table(results, metrics))
     if args.out:

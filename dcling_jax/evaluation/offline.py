@@ -36,6 +36,7 @@ from tqdm import tqdm
 from dcling_jax import diffusion
 from dcling_jax.actions import get_action
 from dcling_jax.data.config import DatasetSpec
+from dcling_jax.data.format import DatasetError
 from dcling_jax.data.images import imagenet_normalize
 from dcling_jax.data.loader import make_loader
 from dcling_jax.evaluation.metrics import best_of_samples_metrics, trajectory_metrics
@@ -97,7 +98,7 @@ def draw_sequences(
         if count == num_sequences:
             break
     if count == 0:
-        raise ValueError(f"dataset {spec.name}: its test split {spec.test_split} has no positive, action-masked sample")
+        raise DatasetError(spec.test_split, f"dataset {spec.name}: the test split has no positive, action-masked sample")
     if count < num_sequences:
         log.warning("dataset %s: only %d positive test sequences (asked for %d)", spec.name, count, num_sequences)
     arrays = {k: np.concatenate(v) for k, v in kept.items()}
@@ -267,9 +268,9 @@ def benchmark_specs(path: str | Path) -> list[DatasetSpec]:
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
-        raise ValueError(f"{path}: cannot read the data config: {err}") from None
+        raise DatasetError(path, f"cannot read the data config ({type(err).__name__})") from None
     if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a mapping with `datasets:` or a data_config.yaml")
+        raise DatasetError(path, "expected a mapping with `datasets:` or a data_config.yaml")
     if "datasets" in raw:
         data_config = load_data_config(raw["data_config"]) if raw.get("data_config") else None
         specs = dataset_specs(raw["datasets"], data_config)
@@ -281,8 +282,8 @@ def benchmark_specs(path: str | Path) -> list[DatasetSpec]:
         ]
         missing = [s.data_folder for s in specs if not Path(s.data_folder).is_dir()]
         if missing:
-            raise ValueError(f"{path}: a data_config.yaml needs its datasets beside it; missing folders {missing}")
+            raise DatasetError(path, f"a data_config.yaml needs its datasets beside it; missing folders {missing}")
     specs = [s for s in specs if s.test_split is not None]
     if not specs:
-        raise ValueError(f"{path}: no dataset has a `test` split; add `test:` folders to evaluate on")
+        raise DatasetError(path, "no dataset has a `test` split; add `test:` folders to evaluate on")
     return specs

@@ -35,6 +35,7 @@ import numpy as np
 from dcling_jax import diffusion
 from dcling_jax.actions import ActionStats, get_action
 from dcling_jax.data.images import imagenet_normalize, resize, resize_depth
+from dcling_jax.errors import UserError
 from dcling_jax.methods import Method, get_method
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.store import is_model_checkpoint, load_model
@@ -56,7 +57,9 @@ class PolicyCheckpoint:
 
 
 def read_checkpoint(ckpt_dir: str | Path) -> PolicyCheckpoint:
-    """A model checkpoint or a training work directory (newest step, EMA weights) -> PolicyCheckpoint."""
+    """A model checkpoint, a training work directory or its `checkpoints/` folder (newest step that restores, EMA
+    weights) -> PolicyCheckpoint. Reading moves nothing: a damaged step is skipped with a warning, and only
+    training sets it aside."""
     path = Path(ckpt_dir).absolute()
     if is_model_checkpoint(path):
         params, meta = load_model(path)
@@ -64,20 +67,24 @@ def read_checkpoint(ckpt_dir: str | Path) -> PolicyCheckpoint:
         return PolicyCheckpoint(
             meta.method, meta.config, params, ActionStats.from_dict(meta.action_stats), max_depth_m, str(path)
         )
-    return _read_training_run(path)
+    return _read_training_run(path / "checkpoints" if (path / "checkpoints").is_dir() else path)
 
 
 def _read_training_run(path: Path) -> PolicyCheckpoint:
-    from dcling_jax.training.checkpoint import Checkpointer, read_metadata
+    from dcling_jax.training.checkpoint import Checkpointer, CheckpointError, saved_steps
 
     if not path.is_dir():
-        raise FileNotFoundError(f"{path} does not exist; give a model checkpoint or a training work directory")
-    metadata = read_metadata(path)
-    with Checkpointer(path, save_every_steps=1, keep=1, metadata=metadata) as checkpointer:
-        restored = checkpointer.restore_latest()
+        raise CheckpointError(f"{path} does not exist; give a model checkpoint or a training work directory")
+    if not saved_steps(path):
+        raise CheckpointError(
+            f"{path} is neither a model checkpoint (no model.json) nor a training run (no checkpoints/ or step "
+            "folders); give the folder `dcling convert` or `dcling train --workdir` wrote"
+        )
+    with Checkpointer(path, save_every_steps=1, keep=1, metadata={}) as checkpointer:
+        restored = checkpointer.restore_latest(set_aside=False)
     for key in ("method", "model", "action_stats"):
         if key not in restored.metadata:
-            raise ValueError(f"checkpoint {path}/{restored.step}: metadata lacks {key!r}; was it written by `dcling train`?")
+            raise CheckpointError(f"checkpoint {path}/{restored.step}: metadata lacks {key!r}; was it written by `dcling train`?")
     method = get_method(restored.metadata["method"])
     params = method.merge(restored.frozen or {}, restored.state["ema"])
     max_depth_m = float(restored.metadata.get("config", {}).get("max_depth_m", DEFAULT_MAX_DEPTH_M))
@@ -95,7 +102,7 @@ def load_nomad_params(ckpt_dir: str | Path) -> tuple[dict, NomadConfig]:
     """NoMaD parameters (numpy tree) and config of a checkpoint of method nomad or nomad_ft (for export-torch)."""
     ckpt = read_checkpoint(ckpt_dir)
     if ckpt.method not in NOMAD_METHODS:
-        raise ValueError(
+        raise UserError(
             f"{ckpt.source} holds a {ckpt.method!r} model; only NoMaD checkpoints (methods {list(NOMAD_METHODS)}) "
             "can be written as a PyTorch NoMaD state_dict"
         )

@@ -36,8 +36,6 @@ def add_commands(subparsers) -> None:
 def _generate(args: argparse.Namespace) -> int:
     from dcling_jax.sim.generate import generate_dataset
 
-    if args.trajectories < 1:
-        raise SystemExit("--trajectories must be at least 1")
     folder = generate_dataset(args.domain, args.trajectories, args.seed, args.out, tuple(args.image_size), args.train_fraction)
     print(f"wrote {args.trajectories} trajectories to {folder}; splits and data_config.yaml in {args.out}")
     return 0

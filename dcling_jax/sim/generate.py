@@ -17,6 +17,9 @@ Trajectory i uses the scene seeded by (seed, i, domain); the same seed gives the
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +28,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from dcling_jax.errors import UserError
 from dcling_jax.sim.expert import Expert, NoRouteError, Planner
 from dcling_jax.sim.robot import MAX_V, World, integrate
 from dcling_jax.sim.scenes import DOMAINS, ROBOT_RADIUS_M, Scene, make_domain_scene, rasterize
@@ -134,11 +138,41 @@ def generate_dataset(
     domain: str, n_trajectories: int, seed: int, out_dir, image_size=(160, 120), train_fraction: float = 0.8, progress: bool = True
 ) -> Path:
     """Write `n_trajectories` demonstrations of `domain` with depth, the splits and data_config.yaml. Returns the
-    dataset folder (out_dir/sim_<domain>)."""
+    dataset folder (out_dir/sim_<domain>).
+
+    `out_dir` must be new or an empty folder (UserError otherwise, before anything is written): writing into an
+    existing dataset would leave its other frames, splits and config mixed with the new ones. The dataset is
+    written into a hidden folder beside `out_dir` and renamed to `out_dir` when complete, so an interrupted run
+    leaves no half dataset behind (a rerun starts afresh) and the hidden folder is removed on any error."""
+    from dcling_jax.data.format import check_train_fraction
+
+    out_dir = Path(os.path.abspath(out_dir))  # normalised, so that its parent (the staging place) lies outside it
+    if n_trajectories < 1:
+        raise UserError(f"the number of trajectories (--trajectories) must be at least 1, got {n_trajectories}")
+    check_train_fraction(train_fraction)
+    if out_dir.is_symlink() or (out_dir.exists() and not (out_dir.is_dir() and not any(out_dir.iterdir()))):
+        raise UserError(
+            f"{out_dir} already exists and is not an empty folder; the simulator writes a whole new dataset, "
+            "so name a new or empty folder (nothing was changed)"
+        )
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    try:
+        dataset = staging / "dataset"  # not mkdtemp's own folder (mode 0700): the dataset gets the usual permissions
+        _write_dataset(dataset, domain, n_trajectories, seed, image_size, train_fraction, progress)
+        if out_dir.is_dir():
+            out_dir.rmdir()  # empty (checked above); fails, changing nothing, if something was put there meanwhile
+        dataset.rename(out_dir)
+    finally:
+        shutil.rmtree(staging)
+    return out_dir / dataset_name(domain)
+
+
+def _write_dataset(out_dir: Path, domain: str, n_trajectories: int, seed: int, image_size, train_fraction: float, progress: bool) -> None:
+    """The work of `generate_dataset`, into the new folder `out_dir`."""
     from dcling_jax.actions import NOMAD_ACTION_STATS
     from dcling_jax.data.format import make_split, write_trajectory
 
-    out_dir = Path(out_dir)
     name = dataset_name(domain)
     data_folder = out_dir / name
     deltas = []
@@ -161,7 +195,6 @@ def generate_dataset(
         "action_stats": NOMAD_ACTION_STATS.to_dict(),
     }
     (out_dir / "data_config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
-    return data_folder
 
 
 def _camera_block(domain: str, image_size) -> dict:

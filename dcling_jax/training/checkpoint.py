@@ -11,17 +11,23 @@ Layout of `<directory>/<step>/`, each a separate orbax item:
   `action_stats`, enough to build a policy from the checkpoint alone (see `checkpoint_metadata`).
 
 Saves are synchronous and atomic (orbax writes `<step>.orbax-checkpoint-tmp` and renames it when complete, so
-a crash during a save leaves the previous checkpoints untouched). The newest `keep` checkpoints are kept.
+a crash during a save leaves the previous checkpoints untouched). Once a save is complete, process 0 writes
+`<step>/checksums.json`, the SHA-256 of every file of the step. The newest `keep` checkpoints are kept.
 
-Restoring tries the steps newest first. A checkpoint that fails to restore (a truncated or missing file) is
-reported with a warning naming the step and the error, and the next older one is tried; once an older one
-restores, the failed ones are moved to `<directory>/damaged/<step>` (so a resumed run can save those steps
-again; the files stay there for inspection).
+Restoring tries the steps newest first. A checkpoint whose files do not match its checksums (flipped bytes,
+a truncated or missing file, or no manifest: a save that did not finish) or that fails to restore is reported
+with a warning naming the step and the reason, and the next older one is tried. When training resumes, once an
+older one restores, the failed ones are moved to `<directory>/damaged/<step>` (so the run can save those steps
+again; the files stay there for inspection, nothing is deleted). Reading a run for inference
+(`set_aside=False`) moves nothing.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import itertools
+import json
 import logging
 import shutil
 from collections.abc import Mapping
@@ -33,12 +39,19 @@ import numpy as np
 import orbax.checkpoint as ocp
 from grain.checkpoint import CheckpointRestore, CheckpointSave
 
+from dcling_jax.errors import UserError
 from dcling_jax.training.config import TrainConfig
 
 log = logging.getLogger(__name__)
 
 DAMAGED_SUBDIR = "damaged"
-FORMAT_VERSION = 1
+CHECKSUMS_FILE = "checksums.json"
+FORMAT_VERSION = 2
+"""2: every step has a checksum manifest. Steps of format 1 (no manifest) restore with a warning."""
+
+
+class CheckpointError(UserError):
+    """No checkpoint of a directory can be used: none exist, or every one is damaged or of another run."""
 
 
 @dataclasses.dataclass
@@ -102,32 +115,41 @@ class Checkpointer:
             items["frozen"] = ocp.args.StandardSave(frozen)
         if data_iterator is not None:
             items["data"] = CheckpointSave(data_iterator)
-        return self._manager.save(step, args=ocp.args.Composite(**items), force=True)
+        saved = self._manager.save(step, args=ocp.args.Composite(**items), force=True)
+        if saved:
+            ocp.multihost.sync_global_processes("dcling_checkpoint_saved")
+            if jax.process_index() == 0:
+                write_checksums(self.directory / str(step))
+            ocp.multihost.sync_global_processes("dcling_checkpoint_checksums")
+        return saved
 
-    def restore_latest(self, state=None, frozen=None, data_iterator=None) -> Restored | None:
+    def restore_latest(self, state=None, frozen=None, data_iterator=None, *, set_aside: bool = True) -> Restored | None:
         """Restore the newest checkpoint that restores cleanly; None if the directory holds none.
 
         `state` / `frozen`: pytrees whose structure, shapes, dtypes and shardings the restored arrays take (None:
         plain nested dicts of arrays, as saved). `data_iterator`: a fresh grain iterator whose position is set
         in place to the checkpoint's. Newer checkpoints that fail while an older one restores are damaged and
-        set aside. If every checkpoint fails, nothing is moved and the error is raised: that is more likely a
-        `state` that does not match what was saved (another config or model) than damage to all of them.
+        set aside (unless `set_aside` is off: a reader that only loads weights moves nothing). If every checkpoint
+        fails, nothing is moved and CheckpointError is raised: that is more likely a `state` that does not match
+        what was saved (another config or model) than damage to all of them.
         """
         damaged = []
         for step in sorted(self._manager.all_steps(), reverse=True):
             try:
+                verify_checksums(self.directory / str(step))
                 restored = self._restore(step, state, frozen, data_iterator)
             except Exception as err:  # noqa: BLE001 - any failure to read a checkpoint is reported the same way
                 reason = _short_reason(err)
                 log.warning("checkpoint %s/%d cannot be restored (%s); trying an older one", self.directory, step, reason)
                 damaged.append((step, reason))
                 continue
-            self._set_aside(damaged)
+            if set_aside:
+                self._set_aside(damaged)
             frozen_restored = restored.frozen if "frozen" in restored else {}
             return Restored(step, restored.state, frozen_restored, dict(restored.metadata), damaged)
         if damaged:
             failures = "; ".join(f"step {step}: {reason}" for step, reason in damaged)
-            raise RuntimeError(
+            raise CheckpointError(
                 f"no checkpoint in {self.directory} can be restored ({failures}). If they were written by a run with "
                 "another config or model, start in a fresh workdir"
             )
@@ -151,8 +173,7 @@ class Checkpointer:
         if jax.process_index() == 0:
             for step, _ in damaged:
                 target = self.directory / DAMAGED_SUBDIR / str(step)
-                if target.exists():
-                    shutil.rmtree(target)
+                target = next(t for t in _candidates(target) if not t.exists())
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.move(self.directory / str(step), target)
                 log.warning("moved damaged checkpoint %d to %s", step, target)
@@ -173,20 +194,89 @@ def read_metadata(directory: str | Path, step: int | None = None) -> dict:
     """The JSON metadata of checkpoint `step` (default: the newest) in `directory`, without loading weights."""
     directory = Path(directory)
     if not directory.is_dir():
-        raise FileNotFoundError(f"checkpoint directory {directory} does not exist; check the path")
+        raise CheckpointError(f"checkpoint directory {directory} does not exist; check the path")
     with ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(create=False)) as manager:
         steps = sorted(manager.all_steps())
         if not steps:
-            raise FileNotFoundError(f"no checkpoints in {directory}; train first or check the path")
+            raise CheckpointError(f"no checkpoints in {directory}; train first or check the path")
         step = steps[-1] if step is None else step
         if step not in steps:
-            raise FileNotFoundError(f"no checkpoint for step {step} in {directory}; it holds steps {steps}")
+            raise CheckpointError(f"no checkpoint for step {step} in {directory}; it holds steps {steps}")
         return dict(manager.restore(step, args=ocp.args.Composite(metadata=ocp.args.JsonRestore())).metadata)
 
 
+def saved_steps(directory: str | Path) -> list[int]:
+    """Steps of the finished checkpoints in `directory` (none if it does not exist), without opening them."""
+    directory = Path(directory)
+    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit()) if directory.is_dir() else []
+
+
+def _step_files(step_dir: Path) -> dict[str, Path]:
+    return {p.relative_to(step_dir).as_posix(): p for p in sorted(step_dir.rglob("*")) if p.is_file() and p.name != CHECKSUMS_FILE}
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_checksums(step_dir: str | Path) -> None:
+    """Write `<step_dir>/checksums.json`: {relative path: SHA-256} of every file of a finished checkpoint."""
+    step_dir = Path(step_dir)
+    sums = {name: _sha256(path) for name, path in _step_files(step_dir).items()}
+    tmp = step_dir / f".{CHECKSUMS_FILE}.tmp"
+    tmp.write_text(json.dumps({"sha256": sums}, indent=0))
+    tmp.replace(step_dir / CHECKSUMS_FILE)
+
+
+class ChecksumMismatch(Exception):
+    """The files of a checkpoint are not the files that were saved."""
+
+
+def verify_checksums(step_dir: str | Path) -> None:
+    """Raise ChecksumMismatch naming the first files that differ from `<step_dir>/checksums.json`. A step of
+    format 1 (its metadata says so, and it has no manifest) is accepted with a warning."""
+    step_dir = Path(step_dir)
+    manifest = step_dir / CHECKSUMS_FILE
+    if not manifest.is_file():
+        if _format_version(step_dir) < 2:
+            log.warning("checkpoint %s predates checksum manifests; restoring it unverified", step_dir)
+            return
+        raise ChecksumMismatch(f"no {CHECKSUMS_FILE}: the save did not finish")
+    try:
+        want = json.loads(manifest.read_text())["sha256"]
+    except (ValueError, KeyError, TypeError) as err:
+        raise ChecksumMismatch(f"{CHECKSUMS_FILE} is unreadable ({err})") from None
+    files = _step_files(step_dir)
+    wrong = sorted(name for name in want.keys() | files.keys() if name not in files or want.get(name) != _sha256(files[name]))
+    if wrong:
+        shown = ", ".join(wrong[:3]) + (f" and {len(wrong) - 3} more" if len(wrong) > 3 else "")
+        raise ChecksumMismatch(f"checksum mismatch in {shown}")
+
+
+def _format_version(step_dir: Path) -> int:
+    try:
+        return int(json.loads((step_dir / "metadata" / "metadata").read_text()).get("format_version", 1))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return FORMAT_VERSION
+
+
+def _candidates(target: Path):
+    """target, target.1, target.2, ...: where a damaged step goes without replacing an earlier one."""
+    yield target
+    for n in itertools.count(1):
+        yield target.with_name(f"{target.name}.{n}")
+
+
 def _short_reason(err: Exception, limit: int = 300) -> str:
-    """The first line of an error, without tensorstore's long spec dump."""
-    text = f"{type(err).__name__}: {err}".splitlines()[0].split(" [tensorstore_spec")[0]
+    """The error's type and the first line of its message, without tensorstore's spec and context dumps."""
+    text = str(err).splitlines()[0] if str(err) else ""
+    for marker in (" [tensorstore_spec", " [source locations", "tensorstore_spec=", " {"):
+        text = text.split(marker)[0]
+    text = f"{type(err).__name__}: {text.strip()}"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

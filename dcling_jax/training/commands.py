@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from pathlib import Path
 
 
@@ -37,11 +36,12 @@ def load_init(path: Path, model_config) -> dict:
 
         params, _ = state_dict_to_params(load_state_dict(path), model_config, source=str(path))
         return params
+    from dcling_jax.errors import UserError
     from dcling_jax.navigation.policy import load_nomad_params
 
     params, config = load_nomad_params(path)
     if config != model_config:
-        raise ValueError(
+        raise UserError(
             f"--init {path} holds a NoMaD with model config {config.to_dict()}, but this run's config asks for "
             f"{model_config.to_dict()}; make the run's model keys match the checkpoint"
         )
@@ -49,23 +49,17 @@ def load_init(path: Path, model_config) -> dict:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from convert.torch_nomad import ConversionError
-    from dcling_jax.data.format import DatasetError, InvalidDatasetError
     from dcling_jax.training import distributed
-    from dcling_jax.training.config import ConfigError, load_config
-    from dcling_jax.training.fit import NonFiniteLossError, fit
+    from dcling_jax.training.config import load_config
+    from dcling_jax.training.fit import fit
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        distributed.initialize(
-            distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout)
-        )
-        config = load_config(args.config, args.overrides)
-        workdir = args.workdir or Path("runs") / (config.run_name or args.config.stem)
-        nomad_params = load_init(args.init, config.model) if args.init else None
-        result = fit(config, workdir, nomad_params)
-    except (ConfigError, ConversionError, InvalidDatasetError, DatasetError, NonFiniteLossError, FileNotFoundError, ValueError) as err:
-        print(f"dcling train: {err}", file=sys.stderr)
-        return 2
+    distributed.initialize(
+        distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout)
+    )
+    config = load_config(args.config, args.overrides)
+    workdir = args.workdir or Path("runs") / (config.run_name or args.config.stem)
+    nomad_params = load_init(args.init, config.model) if args.init else None
+    result = fit(config, workdir, nomad_params)
     print(f"finished at step {result.step}; checkpoints in {workdir / 'checkpoints'}")
     return 0

@@ -18,6 +18,8 @@ Units and conventions:
   A frequency of 0 turns that output off.
 - `eval_fraction` is the fraction of each test split's batches used per evaluation (the reference's 0.25);
   `eval_max_batches` caps that number when set.
+- `clipping: true` clamps every gradient element to [-max_norm, max_norm], as the public train.py does with
+  these keys; `global_clip_norm` (not a public key) clips the global gradient norm instead or as well.
 - `max_depth_m`: depth maps are in metres and are clipped to [0, max_depth_m] and divided by it.
 - A dataset without a `train` split is used for evaluation only (for example a pre-training dataset on
   which forgetting is measured).
@@ -135,6 +137,7 @@ class TrainConfig:
     warmup_epochs: float = 4.0
     clipping: bool = False
     max_norm: float = 1.0
+    global_clip_norm: float | None = None
     goal_mask_prob: float = 0.5
     alpha: float = 1e-4
     normalize: bool = True
@@ -172,6 +175,8 @@ class TrainConfig:
             positive["max_steps"] = self.max_steps
         if self.eval_max_batches is not None:
             positive["eval_max_batches"] = self.eval_max_batches
+        if self.global_clip_norm is not None:
+            positive["global_clip_norm"] = self.global_clip_norm
         for key, value in positive.items():
             if value <= 0:
                 raise ConfigError(f"{key} must be positive, got {value}")

@@ -17,6 +17,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from dcling_jax.errors import UserError
+
 log = logging.getLogger(__name__)
 
 BATCH_AXIS = "batch"
@@ -38,7 +40,7 @@ def initialize(args: ClusterArgs) -> None:
     pid = args.process_id if args.process_id is not None else _env_int("DCLING_PROCESS_ID")
     if coordinator or num:
         if not (coordinator and num and pid is not None):
-            raise ValueError(
+            raise UserError(
                 "a multi-process run needs the coordinator address, the number of processes and this process's id "
                 "(--coordinator HOST:PORT --num-processes N --process-id I, or DCLING_* environment variables)"
             )
@@ -93,7 +95,7 @@ class DataParallel:
     def check_batch_size(self, global_batch: int) -> int:
         """The per-process batch for a global batch; it must split evenly over processes and devices."""
         if global_batch % self.num_devices:
-            raise ValueError(
+            raise UserError(
                 f"batch_size {global_batch} does not split evenly over {self.num_devices} devices; "
                 f"use a multiple of {self.num_devices}"
             )

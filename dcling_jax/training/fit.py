@@ -26,7 +26,7 @@ from dcling_jax.data.loader import make_loader
 from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.errors import UserError
 from dcling_jax.methods import get_method
-from dcling_jax.training.checkpoint import Checkpointer
+from dcling_jax.training.checkpoint import Checkpointer, saved_steps
 from dcling_jax.training.config import TrainConfig
 from dcling_jax.training.distributed import DataParallel, wait_for_all_processes
 from dcling_jax.training.evaluate import (
@@ -48,6 +48,8 @@ from dcling_jax.training.steps import make_steps
 
 log = logging.getLogger(__name__)
 
+CONFIG_FILE = "config.yaml"
+
 
 class NonFiniteLossError(UserError, RuntimeError):
     """The loss became NaN or Inf; the run stopped and its last good checkpoint is kept."""
@@ -66,6 +68,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
     workdir = Path(workdir)
     method = get_method(config.method)
     model_config = config.model
+    _check_workdir(workdir, config, method, nomad_params)
     specs = config.dataset_specs()
     lead = jax.process_index() == 0
     for spec in specs:
@@ -114,7 +117,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
         log.info("resumed from step %d in %s", restored.step, checkpointer.directory)
     elif lead:
         workdir.mkdir(parents=True, exist_ok=True)
-        (workdir / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+        (workdir / CONFIG_FILE).write_text(_config_text(config))
     state, frozen = parallel.replicate(state), parallel.replicate(frozen)
 
     steps = make_steps(method, model_config, tx, schedule, stats, LossConfig(config.alpha, config.goal_mask_prob), lr_schedule)
@@ -160,6 +163,29 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
         writer.close()
         checkpointer.close()
     return FitResult(int(state.step), state, frozen, metrics)
+
+
+def _config_text(config: TrainConfig) -> str:
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)
+
+
+def _check_workdir(workdir: Path, config: TrainConfig, method, nomad_params: dict | None) -> None:
+    """Refuse, before any work, a run that would be a wrong experiment or overwrite another run's files: a method
+    that starts from NoMaD given none (unless it resumes), or a first start in a work directory whose config.yaml
+    is another run's (a start again of the same command, after a crash before its first checkpoint, is fine)."""
+    if saved_steps(workdir / "checkpoints"):
+        return
+    if method.needs_pretrained and nomad_params is None:
+        raise UserError(
+            f"method {method.name} fine-tunes a pre-trained NoMaD ({method.description}); pass --init with a nomad.pth, "
+            "a converted checkpoint or a NoMaD training run (without it, it would freeze or fuse with random weights)"
+        )
+    written = workdir / CONFIG_FILE
+    if written.is_file() and written.read_text() != _config_text(config):
+        raise UserError(
+            f"{written} belongs to another run (its config differs from this one) and {workdir} holds no checkpoint "
+            "to resume; choose a new --workdir"
+        )
 
 
 def _check_finite(metrics: dict, step: int, checkpoints: Path) -> None:

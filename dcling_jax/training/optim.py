@@ -17,8 +17,11 @@ The reference's cosine, stepped twice per epoch with T_max = epochs, is a quirk 
 here falls once, from `lr` to `final_lr`, over the steps after the warm-up.
 
 Optimiser: AdamW with PyTorch's defaults (betas 0.9 / 0.999, eps 1e-8, weight decay 0.01, decay applied to
-every parameter, decoupled and scaled by the LR), optionally after clipping the global gradient norm to
-`max_norm`. The optimiser state exists only for the pytree it is initialised with (the trainable parameters).
+every parameter, decoupled and scaled by the LR). Clipping as the public `nomad.yaml` means it: with
+`clipping: true`, every gradient element is clamped to [-max_norm, max_norm] (the public train.py registers
+`torch.clamp(grad, -max_norm, max_norm)` as a hook on each parameter; despite its name `max_norm` bounds values,
+not a norm). A global-norm clip, which the public code does not offer, is `global_clip_norm`. The optimiser
+state exists only for the pytree it is initialised with (the trainable parameters).
 
 EMA: diffusers 0.11.1 `EMAModel(power=0.75)`. With n = the number of EMA updates made before this one,
 decay(n) = 0 for n <= 1 and min(0.9999, 1 - n^(-0.75)) after; ema <- decay * ema + (1 - decay) * params.
@@ -65,13 +68,18 @@ def lr_schedule(lr: float, total_steps: int, warmup_steps: int = 0, final_lr: fl
 def adamw(
     learning_rate: float | optax.Schedule,
     weight_decay: float = 0.01,
-    max_norm: float | None = None,
+    clamp: float | None = None,
+    global_clip_norm: float | None = None,
 ) -> optax.GradientTransformation:
-    """AdamW with PyTorch's defaults; gradients first clipped to global norm `max_norm` when it is given."""
+    """AdamW with PyTorch's defaults. Before it, when given: each gradient element clamped to [-clamp, clamp]
+    (the public `clipping` / `max_norm`), then the global gradient norm clipped to `global_clip_norm`."""
+    clips = []
+    if clamp is not None:
+        clips.append(optax.clip(clamp))
+    if global_clip_norm is not None:
+        clips.append(optax.clip_by_global_norm(global_clip_norm))
     tx = optax.adamw(learning_rate, b1=ADAMW_B1, b2=ADAMW_B2, eps=ADAMW_EPS, weight_decay=weight_decay)
-    if max_norm is None:
-        return tx
-    return optax.chain(optax.clip_by_global_norm(max_norm), tx)
+    return optax.chain(*clips, tx) if clips else tx
 
 
 def optimizer_from_config(
@@ -80,8 +88,8 @@ def optimizer_from_config(
     """The optimiser and its LR schedule for a run; log `schedule(step)` as the learning rate."""
     total_steps, warmup_steps = config.schedule_steps(steps_per_epoch)
     schedule = lr_schedule(config.lr, total_steps, warmup_steps, config.final_lr)
-    max_norm = config.max_norm if config.clipping else None
-    return adamw(schedule, config.weight_decay, max_norm), schedule
+    clamp = config.max_norm if config.clipping else None
+    return adamw(schedule, config.weight_decay, clamp, config.global_clip_norm), schedule
 
 
 def ema_decay(step: jax.Array | int) -> jax.Array:

@@ -84,3 +84,27 @@ def test_missing_topic_is_named(tmp_path):
 
     with pytest.raises(ValueError, match=r"no topics \['/imu'\]"):
         import_bag(tmp_path / "run", tmp_path / "out", "/camera", "/imu")
+
+
+def test_import_bag_refuses_an_existing_trajectory_unless_forced_and_then_leaves_no_stale_frame(tmp_path, capsys):
+    write_bag(tmp_path / "run", ros1=False, compressed=True)
+    traj = tmp_path / "out" / "run"
+    fmt.write_trajectory(tmp_path / "out", "run", np.zeros((40, 8, 8, 3), np.uint8), np.zeros((40, 2)), np.zeros(40))
+    before = {p.name: p.read_bytes() for p in traj.iterdir()}
+    command = ["data", "import-bag", str(tmp_path / "run"), str(tmp_path / "out"), "--image-topic", "/camera", "--odom-topic", "/odom"]
+    assert main(command) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("dcling data import-bag: ") and "out/run already exists" in err
+    assert {p.name: p.read_bytes() for p in traj.iterdir()} == before
+    assert main(command + ["--force"]) == 0
+    assert fmt.validate_dataset(tmp_path / "out", progress=False) == []  # 9 samples: frames 9..39 of the old one are gone
+    assert len(fmt.read_traj_data(traj)[0]) == 9 and not (traj / "39.jpg").exists()
+
+
+def test_import_bag_never_replaces_a_folder_it_did_not_write(tmp_path, capsys):
+    write_bag(tmp_path / "run", ros1=False, compressed=True)
+    (tmp_path / "out" / "run").mkdir(parents=True)
+    (tmp_path / "out" / "run" / "notes.txt").write_text("mine")
+    assert main(["data", "import-bag", str(tmp_path / "run"), str(tmp_path / "out"), "--image-topic", "/camera", "--odom-topic", "/odom", "--force"]) == 2
+    assert "is not a trajectory folder written by dcling-jax" in capsys.readouterr().err
+    assert [p.name for p in (tmp_path / "out" / "run").iterdir()] == ["notes.txt"]

@@ -10,6 +10,7 @@ from tiny_checkpoints import TINY
 
 from dcling_jax.actions import deployment_metres_per_unit
 from dcling_jax.data.images import imagenet_normalize, resize
+from dcling_jax.errors import UserError
 from dcling_jax.navigation.policy import Policy, load_nomad_params
 from dcling_jax.navigation.topomap import Navigator, NavigatorController
 
@@ -86,10 +87,12 @@ def test_checkpoint_attributes_and_nomad_params(tiny_policy, tiny_nomad_checkpoi
     np.testing.assert_array_equal(
         params["dist_pred_net"]["network_4"]["kernel"], tiny_policy.params["dist_pred_net"]["network_4"]["kernel"]
     )
-    with pytest.raises(ValueError, match="'dcling' model"):
+    with pytest.raises(UserError, match="'dcling' model"):
         load_nomad_params(tiny_dcling_checkpoint)
-    with pytest.raises(FileNotFoundError, match="does not exist"):
+    with pytest.raises(UserError, match="does not exist"):
         Policy.from_checkpoint(tiny_nomad_checkpoint.parent / "missing")
+    with pytest.raises(UserError, match="neither a model checkpoint"):
+        Policy.from_checkpoint(tiny_nomad_checkpoint / "params")
 
 
 def test_sample_matches_the_uint8_front_end_and_explicit_noise(tiny_policy):
@@ -179,7 +182,7 @@ def test_controller_from_checkpoint_acts(tiny_nomad_checkpoint):
     assert controller.last_info["waypoints"].shape == (2, 8, 2)
 
 
-def test_a_training_work_dir_loads_its_newest_ema_weights(tmp_path):
+def test_a_training_work_dir_loads_its_newest_good_ema_weights_and_moves_nothing(tmp_path):
     from tiny_checkpoints import random_params
 
     from dcling_jax.methods import get_method
@@ -190,13 +193,18 @@ def test_a_training_work_dir_loads_its_newest_ema_weights(tmp_path):
     frozen, trainable = method.split(random_params("dcling", TINY, seed=2))
     metadata = {"method": "dcling", "config": {"max_depth_m": 7.0}, "model": TINY.to_dict(),
                 "action_stats": {"min": [-1.0, -2.0], "max": [3.0, 2.0]}}
-    with Checkpointer(tmp_path, save_every_steps=1, keep=2, metadata=metadata) as checkpointer:
-        for step in (1, 2):
+    checkpoints = tmp_path / "checkpoints"
+    with Checkpointer(checkpoints, save_every_steps=1, keep=3, metadata=metadata) as checkpointer:
+        for step in (1, 2, 3):
             ema = jax.tree.map(lambda x: x + step, trainable)
             state = {"step": np.int32(step), "trainable": trainable, "ema": ema, "opt_state": {"count": np.zeros(1)}, "rng": np.zeros(2, np.uint32)}
             checkpointer.save(step, state, frozen)
-    ckpt = read_checkpoint(tmp_path)
-    assert ckpt.method == "dcling" and ckpt.config == TINY and ckpt.max_depth_m == 7.0
-    assert ckpt.action_stats.min == (-1.0, -2.0) and ckpt.source.endswith("/2")
+    metadata_file = checkpoints / "3" / "metadata" / "metadata"
+    metadata_file.write_bytes(metadata_file.read_bytes()[:5])
+    for where in (tmp_path, checkpoints):  # the work directory or its checkpoints/ folder
+        ckpt = read_checkpoint(where)
+        assert ckpt.method == "dcling" and ckpt.config == TINY and ckpt.max_depth_m == 7.0
+        assert ckpt.action_stats.min == (-1.0, -2.0) and ckpt.source.endswith("/2")
     np.testing.assert_array_equal(ckpt.params["zero_proj_cond"]["kernel"], trainable["zero_proj_cond"]["kernel"] + 2)
     np.testing.assert_array_equal(ckpt.params["rgb"]["dist_pred_net"]["network_0"]["kernel"], frozen["rgb"]["dist_pred_net"]["network_0"]["kernel"])
+    assert (checkpoints / "3").is_dir() and not (checkpoints / "damaged").exists(), "a reader moved a training run's checkpoint"

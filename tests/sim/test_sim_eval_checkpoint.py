@@ -28,3 +28,15 @@ def test_sim_eval_runs_all_scenarios_with_a_converted_checkpoint(seed0_checkpoin
         summary = json.loads((out / f"{name}_summary.json").read_text())
         assert 0.0 <= summary["success_rate"] <= 1.0
         assert summary["per_trial"] and (out / f"{name}_trial00.png").is_file()
+
+
+def test_sim_eval_with_a_missing_or_foreign_checkpoint_is_one_line(tmp_path, capsys):
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "todo.txt").write_text("not a checkpoint")
+    for checkpoint, why in ((tmp_path / "missing", "does not exist"), (notes, "neither a model checkpoint")):
+        argv = ["sim", "eval", "--checkpoint", str(checkpoint), "--scenario", "basic_obstacle", "--out", str(tmp_path / "eval")]
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("dcling sim eval: ") and why in err and err.count("\n") == 1, err
+    assert not (tmp_path / "eval").exists()

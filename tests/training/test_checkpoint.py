@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from dcling_jax.training.checkpoint import Checkpointer, checkpoint_metadata, read_metadata
+from dcling_jax.training.checkpoint import CHECKSUMS_FILE, CheckpointError, Checkpointer, checkpoint_metadata, read_metadata
 from dcling_jax.training.config import config_from_dict
 
 
@@ -88,11 +88,60 @@ def test_a_truncated_latest_checkpoint_is_reported_and_the_previous_one_restored
         _assert_same(ckpt.restore_latest(_state(0), _frozen(0)).state, _state(33))
 
 
+def _three_checkpoints(directory):
+    with Checkpointer(directory, 1, 3, {"format_version": 2}) as ckpt:
+        for step in (1, 2, 3):
+            ckpt.save(step, _state(step), _frozen(step))
+
+
+def test_flipped_bytes_in_the_latest_checkpoint_are_caught_by_its_checksums(tmp_path, caplog):
+    """Bytes flipped inside an OCDBT data file restore silently without the manifest (orbax checks no content)."""
+    directory = tmp_path / "ckpt"
+    _three_checkpoints(directory)
+    damaged_file = _largest_file(directory / "3" / "state" / "ocdbt.process_0" / "d")
+    data = bytearray(damaged_file.read_bytes())
+    data[len(data) // 2: len(data) // 2 + 64] = bytes(b ^ 0xFF for b in data[len(data) // 2: len(data) // 2 + 64])
+    damaged_file.write_bytes(bytes(data))
+    with Checkpointer(directory, 1, 3, {}) as ckpt:
+        restored = ckpt.restore_latest(_state(0), _frozen(0))
+    assert restored.step == 2 and "checksum mismatch in state/" in restored.damaged[0][1]
+    _assert_same(restored.state, _state(2))
+    assert "tensorstore" not in caplog.text
+    assert (directory / "damaged" / "3").is_dir()
+
+
+def test_a_checkpoint_without_its_manifest_is_unfinished_and_skipped(tmp_path):
+    directory = tmp_path / "ckpt"
+    _three_checkpoints(directory)
+    (directory / "3" / CHECKSUMS_FILE).unlink()
+    with Checkpointer(directory, 1, 3, {}) as ckpt:
+        restored = ckpt.restore_latest(_state(0), _frozen(0))
+    assert restored.step == 2 and "save did not finish" in restored.damaged[0][1]
+
+
+def test_reading_without_set_aside_moves_nothing_and_a_second_damage_keeps_the_first(tmp_path):
+    directory = tmp_path / "ckpt"
+    _three_checkpoints(directory)
+    state_file = _largest_file(directory / "3" / "state")
+    state_file.write_bytes(state_file.read_bytes()[:5])
+    with Checkpointer(directory, 1, 3, {}) as ckpt:
+        assert ckpt.restore_latest(set_aside=False).step == 2
+    assert (directory / "3").is_dir() and not (directory / "damaged").exists()
+    with Checkpointer(directory, 1, 3, {}) as ckpt:
+        assert ckpt.restore_latest(_state(0), _frozen(0)).step == 2
+        ckpt.save(3, _state(3), _frozen(3))
+    state_file = _largest_file(directory / "3" / "state")
+    state_file.write_bytes(state_file.read_bytes()[:5])
+    with Checkpointer(directory, 1, 3, {}) as ckpt:
+        assert ckpt.restore_latest(_state(0), _frozen(0)).step == 2
+    assert sorted(p.name for p in (directory / "damaged").iterdir()) == ["3", "3.1"]
+
+
 def test_a_state_that_matches_no_checkpoint_raises_and_moves_nothing(tmp_path):
     with Checkpointer(tmp_path, 1, 3, {}) as ckpt:
         ckpt.save(1, _state(1), _frozen(1))
         other = {"params": {"different": jnp.zeros((7,))}}
-        with pytest.raises(RuntimeError, match="fresh workdir"):
+        with pytest.raises(CheckpointError, match="fresh workdir"):
             ckpt.restore_latest(other, _frozen(0))
         assert ckpt.steps() == [1]
 
@@ -144,5 +193,5 @@ def test_metadata_carries_config_method_model_and_action_stats(tmp_path):
     assert stored["method"] == "dcling_rgb" and stored["model"]["encoding_size"] == 64
     assert stored["action_stats"] == {"min": [-2.5, -4.0], "max": [5.0, 4.0]}
     assert config_from_dict(stored["config"]) == config
-    with pytest.raises(FileNotFoundError, match="step 7"):
+    with pytest.raises(CheckpointError, match="step 7"):
         read_metadata(tmp_path, step=7)

@@ -99,16 +99,48 @@ def test_adamw_matches_torch_adamw_with_its_defaults():
         np.testing.assert_allclose(np.asarray(got), want.detach().numpy(), rtol=1e-5, atol=1e-7)
 
 
-def test_clipping_scales_the_gradient_to_max_norm_before_adamw():
+def _run(tx, params, steps):
+    state = tx.init(params)
+    for g in steps:
+        updates, state = tx.update(g, state, params)
+        params = optax.apply_updates(params, updates)
+    return params
+
+
+def test_clipping_clamps_each_gradient_element_as_the_public_train_hook():
+    """nomad.yaml's `clipping` / `max_norm`: the public train.py clamps every gradient element with a hook."""
+    shapes = [(6, 2), (4,)]
+    params = _grads(3, shapes)
+    steps = [[3.0 * g for g in _grads(10 + k, shapes)] for k in range(4)]
+    lr, max_norm = 3e-3, 0.5
+    p_jax = _run(adamw(lr, clamp=max_norm), params, steps)
+
+    p_torch = [torch.nn.Parameter(torch.tensor(x)) for x in params]
+    for param in p_torch:
+        param.register_hook(lambda grad: torch.clamp(grad, -max_norm, max_norm))
+    optimizer = torch.optim.AdamW(p_torch, lr=lr)
+    for g in steps:
+        optimizer.zero_grad()
+        sum((param * torch.tensor(gi)).sum() for param, gi in zip(p_torch, g)).backward()
+        optimizer.step()
+    for got, want in zip(p_jax, p_torch):
+        np.testing.assert_allclose(np.asarray(got), want.detach().numpy(), rtol=1e-5, atol=1e-7)
+    unclamped = _run(adamw(lr), params, steps)
+    assert not all(np.allclose(a, b, rtol=1e-5) for a, b in zip(unclamped, p_jax))
+
+
+def test_config_clipping_clamps_elements_and_global_clip_norm_scales_the_norm():
     params = {"w": jnp.ones(4)}
-    grads = {"w": jnp.array([3.0, 4.0, 0.0, 0.0]) * 1e-7}
-    clipped = adamw(1e-2, max_norm=1e-8)
-    plain = adamw(1e-2)
-    got, _ = clipped.update(grads, clipped.init(params), params)
-    want, _ = plain.update({"w": grads["w"] * 1e-8 / 5e-7}, plain.init(params), params)
-    unclipped, _ = plain.update(grads, plain.init(params), params)
-    np.testing.assert_allclose(got["w"], want["w"], rtol=1e-6)
-    assert not np.allclose(got["w"], unclipped["w"])
+    steps = [{"w": jnp.array([3.0, -4.0, 0.1, 0.0]) * (k + 1)} for k in range(3)]
+    base = {"method": "nomad_ft", "datasets": {"d": {"data_folder": "x", "train": "x/train"}}, "warmup": False, "lr": 1e-2}
+    clamped, schedule = optimizer_from_config(config_from_dict({**base, "clipping": True, "max_norm": 1.0}), 10)
+    scaled, _ = optimizer_from_config(config_from_dict({**base, "global_clip_norm": 1.0}), 10)
+    plain = adamw(schedule)
+    want_clamped = _run(plain, params, [{"w": jnp.clip(g["w"], -1, 1)} for g in steps])
+    want_scaled = _run(plain, params, [{"w": g["w"] / jnp.linalg.norm(g["w"])} for g in steps])
+    np.testing.assert_allclose(_run(clamped, params, steps)["w"], want_clamped["w"], rtol=1e-6)
+    np.testing.assert_allclose(_run(scaled, params, steps)["w"], want_scaled["w"], rtol=1e-6)
+    assert not np.allclose(want_clamped["w"], want_scaled["w"], rtol=1e-5)
 
 
 def test_ema_decay_follows_the_diffusers_schedule():

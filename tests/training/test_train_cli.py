@@ -1,5 +1,5 @@
-"""`dcling train` from the command line: two steps of every method's tiny config, with and without --init,
-and the TensorBoard events of a run with evaluation and images."""
+"""`dcling train` from the command line: two steps of every method's tiny config (NoMaD with and without --init),
+the refusals before any work, and the TensorBoard events of a run with evaluation and images."""
 
 from __future__ import annotations
 
@@ -31,6 +31,7 @@ CASES = [
                  marks=() if (method, with_init) in DEFAULT_CASES else pytest.mark.slow)
     for with_init in (False, True)
     for method in METHODS
+    if with_init or not get_method(method).needs_pretrained
 ]
 
 
@@ -61,10 +62,48 @@ def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_m
         assert distance > 0.1
 
 
-@pytest.mark.slow  # a run with evaluation and images on: ~1.5 minutes
-def test_tensorboard_events_hold_the_expected_tags(tiny_data, tmp_path):
+def _one_error_line(capsys) -> str:
+    """The error line (after any progress bars), and no traceback."""
+    err = capsys.readouterr().err
+    assert "Traceback" not in err, err
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("dcling train: "), err
+    return line
+
+
+@pytest.mark.parametrize("method", [m for m in METHODS if get_method(m).needs_pretrained])
+def test_a_method_that_starts_from_nomad_refuses_to_start_without_init(method, tiny_data, tmp_path, capsys):
+    workdir = tmp_path / method
+    assert run_in_process(train_args(method, workdir, tiny_data, *TWO_STEPS)) == 2
+    assert "--init" in _one_error_line(capsys)
+    assert not workdir.exists()
+
+
+def test_a_first_start_in_another_runs_workdir_refuses_and_keeps_its_config(tiny_data, tmp_path, capsys):
     workdir = tmp_path / "run"
-    assert run_in_process(train_args("dcling", workdir, tiny_data, "max_steps=2")) == 0
+    workdir.mkdir()
+    (workdir / "config.yaml").write_text("method: dcling\nlr: 0.5\n")
+    assert run_in_process(train_args("nomad_ft", workdir, tiny_data, *TWO_STEPS)) == 2
+    assert "another run" in _one_error_line(capsys)
+    assert (workdir / "config.yaml").read_text() == "method: dcling\nlr: 0.5\n"
+    assert sorted(p.name for p in workdir.iterdir()) == ["config.yaml"]
+
+
+def test_a_workdir_whose_checkpoints_all_fail_is_a_user_error(tiny_data, tmp_path, capsys):
+    from dcling_jax.training.checkpoint import Checkpointer
+
+    workdir = tmp_path / "run"
+    with Checkpointer(workdir / "checkpoints", 1, 1, {"method": "nomad_ft"}) as other_run:
+        other_run.save(1, {"weights": np.zeros(3, np.float32)}, {})
+    assert run_in_process(train_args("nomad_ft", workdir, tiny_data, *TWO_STEPS)) == 2
+    assert "no checkpoint in" in _one_error_line(capsys)
+    assert (workdir / "checkpoints" / "1").is_dir() and not (workdir / "checkpoints" / "damaged").exists()
+
+
+@pytest.mark.slow  # a run with evaluation and images on: ~1.5 minutes
+def test_tensorboard_events_hold_the_expected_tags(tiny_data, tiny_nomad_model, tmp_path):
+    workdir = tmp_path / "run"
+    assert run_in_process(train_args("dcling", workdir, tiny_data, "max_steps=2", init=tiny_nomad_model)) == 0
     events = read_events(workdir / "events")
     scalars = ("loss", "dist_loss", "diffusion_loss", "lr", "grad_norm", "samples_per_second")
     expected = {f"train/{name}" for name in scalars}
