@@ -1,8 +1,10 @@
 """PyTorch NoMaD checkpoints <-> Flax parameters. The only module of the project that imports torch.
 
-`load_state_dict(path)` reads a `.pth` safely (`weights_only=True`: a checkpoint is untrusted input),
-`state_dict_to_params` converts strictly: every key consumed or knowingly dropped (`sa_layer.*`, both `_fc`
-heads), every shape checked against `NoMaD.init`, `pos_enc` checked against its sinusoid table.
+`load_state_dict(path)` reads a `.pth` safely (`weights_only=True`: a checkpoint is untrusted input) into numpy
+arrays of the tensors' own dtypes; `state_dict_to_params` converts strictly: every key consumed or knowingly
+dropped (`sa_layer.*`, both `_fc` heads), every shape checked against `NoMaD.init`, every value floating point
+and finite (float16, bfloat16 and float64 are cast to float32, and the report says so), `pos_enc` checked
+against its sinusoid table.
 `params_to_state_dict` goes back to a state_dict that the public code loads with `strict=True`.
 """
 
@@ -14,6 +16,8 @@ import zipfile
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
+import ml_dtypes
 import numpy as np
 
 from convert.layout import POS_ENC_KEY, Entry, to_flax, to_torch, torch_layout
@@ -35,12 +39,32 @@ def _listing(items: list[str]) -> str:
     return shown + (f" and {len(items) - MAX_LISTED} more" if len(items) > MAX_LISTED else "")
 
 
+def _torch_archive_root(path: Path) -> str | None:
+    """The one top folder of a torch.save zip file (it holds `data.pkl` and `version`), or None if `path` is not
+    one."""
+    if not path.is_file() or not zipfile.is_zipfile(path):
+        return None
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return None
+    roots = {n.split("/", 1)[0] for n in names}
+    root = roots.pop() if len(roots) == 1 else None
+    return root if root is not None and {f"{root}/data.pkl", f"{root}/version"} <= names else None
+
+
+def is_torch_archive(path: str | Path) -> bool:
+    """Whether `path` is a regular file in torch.save's zip format: what `dcling export-torch --force` may
+    replace, and what tells a zip that is not a torch file from a damaged checkpoint."""
+    return _torch_archive_root(Path(path)) is not None
+
+
 def _pickle_globals(path: Path) -> tuple[set[str], set[str]]:
     """Classes referenced and strings used by the pickle inside a torch zip file, read without unpickling."""
     globals_, strings = set(), set()
     with zipfile.ZipFile(path) as zf:
-        name = next(n for n in zf.namelist() if n.endswith("data.pkl"))
-        data = zf.read(name)
+        data = zf.read(f"{_torch_archive_root(path)}/data.pkl")
     last_strings: list[str] = []
     for op, arg, _ in pickletools.genops(data):
         if op.name == "GLOBAL":
@@ -54,12 +78,17 @@ def _pickle_globals(path: Path) -> tuple[set[str], set[str]]:
 
 
 def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a NoMaD `.pth` (a plain state_dict) into float32 numpy arrays, with clear errors."""
+    """Read a NoMaD `.pth` (a plain state_dict) into numpy arrays of the tensors' own dtypes, with clear errors.
+    The values are checked by `state_dict_to_params`; here only what has no array form is refused."""
     import torch
 
     path = Path(path)
-    if not path.is_file():
+    if path.is_dir():
+        raise ConversionError(f"{path}: is a directory; a .pth file is expected (the state_dict saved with torch.save)")
+    if not path.exists():
         raise ConversionError(f"{path}: no such file")
+    if not path.is_file():
+        raise ConversionError(f"{path}: not a regular file (a device, pipe or socket); a .pth file is expected")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for damaged or unsafe files
@@ -73,10 +102,33 @@ def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
             + (" with non-tensor values" if isinstance(obj, dict) else "")
             + ". Pass the model's state_dict file."
         )
-    state = {k: v.detach().to("cpu").float().numpy() for k, v in obj.items()}
+    state = {k: _as_array(v) for k, v in obj.items()}
+    unreadable = [f"{k} ({v.dtype}, {v.layout}, on {v.device})" for k, v in obj.items() if state[k] is None]
+    if unreadable:
+        raise ConversionError(
+            f"{path}: {len(unreadable)} tensor(s) cannot be read as dense arrays: {_listing(unreadable)}. "
+            "A NoMaD checkpoint holds ordinary dense float tensors; save the model's state_dict again."
+        )
     if state and all(k.startswith("module.") for k in state):
         state = {k[len("module."):]: v for k, v in state.items()}
     return state
+
+
+def _as_array(tensor) -> np.ndarray | None:
+    """A tensor's values as a numpy array of its own dtype (bfloat16 and float8 as their `ml_dtypes` types), or
+    None for what has none: sparse, meta (no data) and quantised tensors, dtypes numpy cannot hold."""
+    import torch
+
+    if tensor.layout != torch.strided or tensor.is_meta or tensor.is_quantized:
+        return None
+    tensor = tensor.detach().cpu()
+    name = str(tensor.dtype).removeprefix("torch.")
+    if tensor.is_floating_point() and not hasattr(np, name) and hasattr(ml_dtypes, name):
+        return tensor.float().numpy().astype(getattr(ml_dtypes, name))  # exact: float32 holds every such value
+    try:
+        return tensor.numpy()
+    except TypeError:  # complex32, packed float4, bit types
+        return None
 
 
 def _vint_message(path: Path) -> str:
@@ -100,9 +152,14 @@ def _describe_load_failure(path: Path, err: Exception) -> str:
             "or a pickle of arbitrary objects, which is refused because loading it could run code; a NoMaD "
             "checkpoint is a dict of tensors saved with torch.save."
         )
+    if not is_torch_archive(path):
+        return (
+            f"{path}: not a PyTorch checkpoint: a zip archive without the data.pkl that torch.save writes. "
+            "A NoMaD checkpoint is a dict of tensors saved with torch.save; pass that .pth file."
+        )
     try:
         globals_, strings = _pickle_globals(path)
-    except (zipfile.BadZipFile, StopIteration, ValueError, EOFError) as inner:
+    except (zipfile.BadZipFile, ValueError, EOFError) as inner:
         return f"{path}: damaged PyTorch checkpoint ({type(inner).__name__}: {_first_line(inner)}); copy it again."
     if "model" in strings and any(not g.startswith(("torch.", "collections.")) for g in globals_):
         return _vint_message(path)
@@ -133,7 +190,8 @@ def _unflatten(flat: dict[tuple[str, ...], np.ndarray]) -> dict:
 def state_dict_to_params(
     state: dict[str, np.ndarray], config: NomadConfig = NomadConfig(), source: str = "state_dict"
 ) -> tuple[dict, dict]:
-    """Convert strictly -> (Flax params, report). The report lists the dropped keys by group."""
+    """Convert strictly -> (Flax params, report). The report lists the dropped keys by group and, under
+    `cast_to_float32`, how many tensors of each other floating dtype were cast to float32."""
     layout = {e.key: e for e in torch_layout(config)}
     missing = [k for k in layout if k not in state]
     unexpected = [k for k in state if k not in layout]
@@ -156,17 +214,33 @@ def state_dict_to_params(
             f"down_dims {list(config.down_dims)}): " + "; ".join(problems) + ". "
             "Check that the file is a NoMaD checkpoint and that the model config matches the one it was trained with."
         )
-    pos_enc = np.asarray(sinusoid_table(config.num_obs_frames + 1, config.encoding_size))
-    err = float(np.max(np.abs(state[POS_ENC_KEY] - pos_enc)))
-    if err > POS_ENC_ATOL:
+    not_float = [f"{k} ({state[k].dtype})" for k in layout if not jnp.issubdtype(state[k].dtype, jnp.floating)]
+    if not_float:
         raise ConversionError(
-            f"{source}: {POS_ENC_KEY} differs from the sinusoid table by {err:.3g} (> {POS_ENC_ATOL}); "
+            f"{source}: {len(not_float)} tensor(s) are not floating point: {_listing(not_float)}. NoMaD's weights "
+            "are float tensors (float32; float16, bfloat16 and float64 are cast), so the file is damaged or not NoMaD."
+        )
+    cast = collections.Counter(str(state[k].dtype) for k in layout if state[k].dtype != np.float32)
+    with np.errstate(over="ignore"):  # a float64 value beyond float32's range becomes inf, refused just below
+        values = {k: np.asarray(state[k], np.float32) for k in layout}
+    not_finite = [k for k, v in values.items() if not np.isfinite(v).all()]
+    if not_finite:
+        raise ConversionError(
+            f"{source}: {len(not_finite)} tensor(s) hold NaN or infinite values (as float32): {_listing(not_finite)}. "
+            "The file is damaged or comes from a diverged training run; use another checkpoint."
+        )
+    pos_enc = np.asarray(sinusoid_table(config.num_obs_frames + 1, config.encoding_size))
+    err = float(np.max(np.abs(values[POS_ENC_KEY] - pos_enc)))
+    atol = max(POS_ENC_ATOL, float(jnp.finfo(state[POS_ENC_KEY].dtype).eps))  # the table rounded to the file's dtype
+    if err > atol:
+        raise ConversionError(
+            f"{source}: {POS_ENC_KEY} differs from the sinusoid table by {err:.3g} (> {atol:.3g}); "
             "the positional encoding is a constant of the architecture, so the file is damaged or not NoMaD."
         )
     flat: dict[tuple[str, ...], np.ndarray] = {}
     for e in layout.values():
         if e.kind == "param":
-            for path, value in to_flax(e.key, state[e.key], config.mha_num_attention_heads):
+            for path, value in to_flax(e.key, values[e.key], config.mha_num_attention_heads):
                 flat[path] = np.ascontiguousarray(value, dtype=np.float32)
     expected = _expected_shapes(config)
     mismatched = [f"{'/'.join(p)} {flat[p].shape} vs {s}" for p, s in expected.items() if p not in flat or flat[p].shape != s]
@@ -178,7 +252,11 @@ def state_dict_to_params(
             dropped[e.key.split(".")[1] if "sa_layer" in e.key else e.key.rsplit(".", 1)[0]].append(e.key)
         elif e.kind == "buffer":
             dropped["checked buffer"].append(e.key)
-    report = {"dropped": {k: len(v) for k, v in dropped.items()}, "pos_enc_max_error": err}
+    report = {
+        "dropped": {k: len(v) for k, v in dropped.items()},
+        "pos_enc_max_error": err,
+        "cast_to_float32": dict(cast),
+    }
     return _unflatten(flat), report
 
 

@@ -19,20 +19,23 @@ class UserError(Exception):
     """Bad input from the user; the message names the file or key and says what to do."""
 
 
-def check_output(path: str | Path, force: bool, *, what: str, ours: Callable[[Path], bool]) -> bool:
-    """Whether `path` may be written: True if it exists and will be replaced, False if it is new (or an empty
-    folder). Raises UserError when it exists and `force` is off, or when it is not a `what` this project wrote
-    (`ours(path)` false): a folder or file of the user's is never replaced."""
+def check_output(path: str | Path, force: bool, *, what: str, ours: Callable[[Path], bool], file: bool = False) -> bool:
+    """Whether `path` may be written: True if it exists and will be replaced, False if it is new (or, for a
+    folder output, an empty folder). Raises UserError, changing nothing, when it is not a `what` this project
+    writes (`ours(path)` false, a link, or a folder where a `file` output goes), or when it is one but `force`
+    is off."""
     path = Path(path)
+    if file and path.is_dir():
+        raise UserError(f"{path} is a directory; give the path of the {what} to write")
     if not path.exists() and not path.is_symlink():
         return False
     if path.is_dir() and not path.is_symlink() and not any(path.iterdir()):
         return False
-    if not force:
-        raise UserError(f"{path} already exists; choose another path or pass --force to replace it")
     if path.is_symlink() or not ours(path):
         raise UserError(
-            f"{path} exists and is not a {what} written by dcling-jax; refusing to replace it (nothing was changed). "
+            f"{path} exists and is not a {what} as dcling-jax writes it; refusing to replace it (nothing was changed). "
             "Choose another path, or move it away yourself"
         )
+    if not force:
+        raise UserError(f"{path} already exists; choose another path or pass --force to replace it")
     return True

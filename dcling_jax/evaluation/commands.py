@@ -59,7 +59,7 @@ def run_offline(args: argparse.Namespace) -> int:
     if args.sequences < 1 or args.samples < 1 or not threshold > 0:
         raise UserError("--sequences and --samples must be >= 1 and --ndtw-threshold > 0")
     if args.out:
-        check_output(args.out, args.force, what="results file", ours=lambda p: p.is_file() and _is_results_file(p))
+        check_output(args.out, args.force, what="results file", ours=_is_results_file, file=True)
     specs = offline.benchmark_specs(args.data)
     policies = {name: Policy.from_checkpoint(path) for name, path in zip(_row_names(args.checkpoint), args.checkpoint)}
     results, _ = offline.run_benchmark(policies, specs, args.sequences, args.seed, args.samples, threshold)

@@ -5,7 +5,10 @@ method name, the model config (`NomadConfig`), the action statistics and free-fo
 writes one; `Policy.from_checkpoint` and `dcling train --init` read it.
 
 Writing is atomic: the checkpoint is built in a temporary sibling directory and renamed into place, so a
-failure never leaves a partial directory behind.
+failure never leaves a partial directory behind. An existing output is replaced only by the rule of
+`errors.check_output`: with `force`, and only when it is a folder exactly as `save_model` leaves it
+(`is_saved_model`); a folder of the user's is never removed. `atomic_file` is the same for the commands whose
+output is one file (`dcling export-torch`, `dcling export`; `check_output(..., file=True)` decides first).
 """
 
 from __future__ import annotations
@@ -21,10 +24,15 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from dcling_jax.errors import UserError, check_output
 from dcling_jax.models.config import NomadConfig
 
 META_FILE = "model.json"
 PARAMS_DIR = "params"
+
+
+class ModelCheckpointError(UserError):
+    """A folder that is not a readable model checkpoint; the message names the file and the problem."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,28 +61,75 @@ def is_model_checkpoint(path: str | Path) -> bool:
     return (Path(path) / META_FILE).is_file()
 
 
-@contextlib.contextmanager
-def atomic_directory(out_dir: str | Path, force: bool = False):
-    """Yield a temporary directory that becomes `out_dir` only if the block succeeds."""
-    out_dir = Path(out_dir).absolute()
-    if out_dir.exists() and not force:
-        raise FileExistsError(f"{out_dir} already exists; choose another directory or pass --force to replace it")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+def is_saved_model(path: str | Path) -> bool:
+    """Whether `path` is a folder exactly as `save_model` leaves it: nothing but `model.json` (a JSON object
+    with one key per `ModelMeta` field) and the `params/` folder. The test for replacing an output, so it is
+    strict: anything else in the folder may be the user's."""
+    path = Path(path)
+    meta, params = path / META_FILE, path / PARAMS_DIR
+    if path.is_symlink() or not path.is_dir() or {p.name for p in path.iterdir()} != {META_FILE, PARAMS_DIR}:
+        return False
+    if meta.is_symlink() or not meta.is_file() or params.is_symlink() or not params.is_dir():
+        return False
     try:
-        yield tmp
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
+        data = json.loads(meta.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(data, dict) and set(data) == {f.name for f in dataclasses.fields(ModelMeta)}
+
+
+def check_model_output(out_dir: str | Path, force: bool) -> bool:
+    """`check_output` for a model checkpoint: True if `out_dir` is one `save_model` wrote and will be replaced."""
+    return check_output(out_dir, force, what="model checkpoint", ours=is_saved_model)
+
+
+@contextlib.contextmanager
+def atomic_directory(out_dir: str | Path, replace: bool = False):
+    """Yield a temporary folder that becomes `out_dir` only if the block succeeds.
+
+    `replace` is what `check_output` decided: the existing `out_dir` is moved aside, the new one renamed into
+    place, and the old one removed only then (put back if the rename fails). Without it `out_dir` must be new
+    or an empty folder; the final rename fails, removing nothing, on anything else."""
+    out_dir = Path(out_dir).absolute()
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    holder = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        new, old = holder / "new", holder / "old"
+        new.mkdir()
+        yield new
+        if replace:
+            out_dir.rename(old)
+            try:
+                new.rename(out_dir)
+            except BaseException:
+                old.rename(out_dir)
+                raise
+        else:
+            new.rename(out_dir)
     finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
+        shutil.rmtree(holder)
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path):
+    """Yield a temporary file path that becomes `path` only if the block succeeds; a file at `path` is
+    replaced, so decide that first with `errors.check_output(..., file=True)`."""
+    path = Path(path).absolute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    holder = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    try:
+        yield holder / "new"
+        (holder / "new").replace(path)
+    finally:
+        shutil.rmtree(holder)
 
 
 def save_model(out_dir: str | Path, params: dict, meta: ModelMeta, force: bool = False) -> Path:
-    """Write `params` and `meta` as a model checkpoint at `out_dir` (atomically)."""
+    """Write `params` and `meta` as a model checkpoint at `out_dir` (atomically). An existing `out_dir` is
+    replaced only with `force` and only if `save_model` wrote it (`check_model_output`)."""
+    replace = check_model_output(out_dir, force)
     params = jax.tree.map(np.asarray, params)
-    with atomic_directory(out_dir, force) as tmp:
+    with atomic_directory(out_dir, replace) as tmp:
         with ocp.PyTreeCheckpointer() as ckptr:
             ckptr.save(tmp / PARAMS_DIR, params)
         (tmp / META_FILE).write_text(json.dumps(meta.to_json(), indent=2))
@@ -82,11 +137,31 @@ def save_model(out_dir: str | Path, params: dict, meta: ModelMeta, force: bool =
 
 
 def load_model(path: str | Path) -> tuple[dict, ModelMeta]:
-    """Read a model checkpoint -> (params as numpy arrays, meta)."""
+    """Read a model checkpoint -> (params as numpy arrays, meta). A folder without `model.json`, or whose
+    `model.json` or `params/` cannot be read, raises ModelCheckpointError naming the file and the reason."""
     path = Path(path).absolute()
     if not is_model_checkpoint(path):
-        raise FileNotFoundError(f"{path} is not a model checkpoint (no {META_FILE}); convert nomad.pth with `dcling convert`")
-    meta = ModelMeta.from_json(json.loads((path / META_FILE).read_text()))
-    with ocp.PyTreeCheckpointer() as ckptr:
-        params = ckptr.restore(path / PARAMS_DIR)
+        raise ModelCheckpointError(
+            f"{path} is not a model checkpoint (no {META_FILE}); convert nomad.pth with `dcling convert`"
+        )
+    try:
+        meta = ModelMeta.from_json(json.loads((path / META_FILE).read_text()))
+    except (UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
+        raise ModelCheckpointError(
+            f"{path / META_FILE}: not the model description dcling-jax writes ({_reason(err)}); "
+            "convert or save the model again"
+        ) from err
+    try:
+        with ocp.PyTreeCheckpointer() as ckptr:
+            params = ckptr.restore(path / PARAMS_DIR)
+    except Exception as err:  # orbax and tensorstore raise many types for missing or damaged files
+        raise ModelCheckpointError(
+            f"{path / PARAMS_DIR}: the parameters cannot be read ({_reason(err)}); convert or save the model again"
+        ) from err
     return jax.tree.map(np.asarray, params), meta
+
+
+def _reason(err: Exception, limit: int = 200) -> str:
+    """The error's type and the first line of its message, cut to `limit` characters."""
+    lines = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {lines[0][:limit]}" if lines else type(err).__name__

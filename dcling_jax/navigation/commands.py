@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 
@@ -19,23 +18,18 @@ def add_commands(subparsers) -> None:
     p.add_argument("out", type=Path, help="the file to write (e.g. policy.bin)")
     p.add_argument("--num-goals", type=int, default=1, help="goal images per call (default 1)")
     p.add_argument("--num-samples", type=int, default=8, help="trajectories per goal (default 8)")
-    p.add_argument("--force", action="store_true", help="replace OUT if it exists")
+    p.add_argument("--force", action="store_true", help="replace OUT if it is a policy `dcling export` wrote")
     p.set_defaults(func=run_export)
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from dcling_jax.navigation.export import export_policy, save_exported
+    from dcling_jax.errors import check_output
+    from dcling_jax.navigation.export import export_policy, is_exported_policy, save_exported
     from dcling_jax.navigation.policy import Policy
 
-    if args.out.exists() and not args.force:
-        print(f"dcling export: {args.out} already exists; choose another file or pass --force", file=sys.stderr)
-        return 2
-    try:
-        policy = Policy.from_checkpoint(args.ckpt_dir)
-        exported = export_policy(policy, args.num_goals, args.num_samples)
-    except (FileNotFoundError, ValueError) as err:
-        print(f"dcling export: {err}", file=sys.stderr)
-        return 2
+    check_output(args.out, args.force, what="serialised policy", ours=is_exported_policy, file=True)
+    policy = Policy.from_checkpoint(args.ckpt_dir)
+    exported = export_policy(policy, args.num_goals, args.num_samples)
     save_exported(args.out, exported)
     w, h = policy.config.image_size
     print(

@@ -17,6 +17,11 @@ Signature of the exported function (T = context_size + 1 frames, H x W = the mod
              distances    float32 (G,)          predicted temporal distance to each goal, in frames
 
 The same inputs and key give the same outputs as `Policy.sample` with `jax.random.wrap_key_data(key_data)`.
+
+File: `MAGIC` (one line naming the format) followed by `Exported.serialize()`; files written before the header
+existed (the bare serialisation) still load. The header is how `dcling export --force` recognises a file it may
+replace. An exported file is a program: `load_exported` runs its StableHLO (custom calls included), so load only
+files you exported yourself or trust as you would trust code.
 """
 
 from __future__ import annotations
@@ -28,11 +33,19 @@ import jax.numpy as jnp
 import numpy as np
 from jax import export as jax_export
 
+from dcling_jax.errors import UserError
+
+MAGIC = b"dcling-jax exported policy v1\n"
+
+
+class ExportError(UserError, ValueError):
+    """A policy that cannot be exported, or a file that is not an exported policy; the message says which."""
+
 
 def export_policy(policy, num_goals: int, num_samples: int) -> jax_export.Exported:
     """Trace `policy.serving_function(num_samples)` for `num_goals` goals at the model's image size."""
     if num_goals < 1 or num_samples < 1:
-        raise ValueError(f"num_goals ({num_goals}) and num_samples ({num_samples}) must be at least 1")
+        raise ExportError(f"num_goals ({num_goals}) and num_samples ({num_samples}) must be at least 1")
     w, h = policy.config.image_size
     t = policy.config.num_obs_frames
     args = [
@@ -46,22 +59,43 @@ def export_policy(policy, num_goals: int, num_samples: int) -> jax_export.Export
     return jax_export.export(jax.jit(policy.serving_function(num_samples)))(*args)
 
 
-def save_exported(path: str | Path, exported: jax_export.Exported) -> Path:
-    """Write the serialised function to `path` (atomically)."""
+def is_exported_policy(path: str | Path) -> bool:
+    """Whether `path` is a regular file that `save_exported` wrote (it starts with `MAGIC`): what
+    `dcling export --force` may replace."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(exported.serialize())
-    tmp.replace(path)
-    return path
+    if not path.is_file():
+        return False
+    with path.open("rb") as f:
+        return f.read(len(MAGIC)) == MAGIC
+
+
+def save_exported(path: str | Path, exported: jax_export.Exported) -> Path:
+    """Write `MAGIC` and the serialised function to `path` (atomically); whether an existing `path` may be
+    replaced is the caller's decision (`errors.check_output`)."""
+    from dcling_jax.models.store import atomic_file
+
+    with atomic_file(path) as tmp:
+        tmp.write_bytes(MAGIC + exported.serialize())
+    return Path(path)
 
 
 def load_exported(path: str | Path):
     """The exported function at `path` as a callable (obs_frames, goal_images, goal_mask, key_data[, obs_depth])
-    -> (waypoints, distances), numpy in and out; inputs are checked against the exported shapes and dtypes."""
+    -> (waypoints, distances), numpy in and out; inputs are checked against the exported shapes and dtypes.
+    A path that is missing, a folder, or a file that does not deserialise raises ExportError."""
     path = Path(path)
+    if path.is_dir():
+        raise ExportError(f"{path} is a directory; give the file `dcling export` wrote")
     if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist; write it with `dcling export CKPT_DIR {path.name}`")
-    exported = jax_export.deserialize(bytearray(path.read_bytes()))
+        raise ExportError(f"{path} does not exist; write it with `dcling export CKPT_DIR {path.name}`")
+    data = path.read_bytes()
+    try:
+        exported = jax_export.deserialize(bytearray(data.removeprefix(MAGIC)))
+    except Exception as err:  # the flatbuffer reader fails with many types on bytes that are not an export
+        raise ExportError(
+            f"{path}: not a policy written by `dcling export` ({type(err).__name__} while reading it); "
+            f"export it again with `dcling export CKPT_DIR {path.name}`"
+        ) from err
     names = ("obs_frames", "goal_images", "goal_mask", "key_data", "obs_depth")[: len(exported.in_avals)]
 
     def run(*inputs):

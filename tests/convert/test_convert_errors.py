@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import collections
 import pickle
+import zipfile
 
 import numpy as np
 import pytest
 import torch
 
 from convert.layout import POS_ENC_KEY
+from convert.torch_nomad import state_dict_to_params
 from dcling_jax.cli import main
+from dcling_jax.models.store import load_model
 
 FIRST_KEY = "vision_encoder.obs_encoder._conv_stem.weight"
 UNET_KEY = "noise_pred_net.final_conv.1.weight"
@@ -129,24 +132,86 @@ def test_damaged_positional_encoding_is_refused(capsys, tmp_path, seed0_state):
     assert_refused(rc, err, path, tmp_path / "out", POS_ENC_KEY, "sinusoid table")
 
 
-def test_existing_output_directory_needs_force(capsys, tmp_path, seed0_pth):
+def test_an_existing_folder_of_the_users_is_refused_without_suggesting_force(capsys, tmp_path, seed0_pth):
     out = tmp_path / "existing"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     rc, err = convert_cli(capsys, seed0_pth, out)
     assert rc == 2
-    assert str(out) in err and "--force" in err
+    assert str(out) in err and "is not a model checkpoint" in err and "--force" not in err
     assert (out / "keep.txt").read_text() == "mine", "a refused conversion leaves the directory alone"
 
-    rc, _ = convert_cli(capsys, seed0_pth, out, "--force")
-    assert rc == 0
-    assert not (out / "keep.txt").exists()
-    assert (out / "model.json").is_file()
+
+def test_nan_in_one_tensor_is_refused_naming_that_key(capsys, tmp_path, seed0_state):
+    state = collections.OrderedDict(seed0_state)
+    state[UNET_KEY] = state[UNET_KEY].clone()
+    state[UNET_KEY].view(-1)[3] = float("nan")
+    path = save(tmp_path, "nan.pth", state)
+    rc, err = convert_cli(capsys, path, tmp_path / "out")
+    assert_refused(rc, err, path, tmp_path / "out", "1 tensor(s) hold NaN or infinite values", UNET_KEY)
+    assert FIRST_KEY not in err
+
+
+def test_integer_tensor_is_refused_naming_key_and_dtype(capsys, tmp_path, seed0_state):
+    state = collections.OrderedDict(seed0_state)
+    state[UNET_KEY] = torch.ones(seed0_state[UNET_KEY].shape, dtype=torch.int64)
+    path = save(tmp_path, "int64.pth", state)
+    rc, err = convert_cli(capsys, path, tmp_path / "out")
+    assert_refused(rc, err, path, tmp_path / "out", "1 tensor(s) are not floating point", f"{UNET_KEY} (int64)")
+
+
+@pytest.mark.parametrize(
+    "make", [lambda t: t.to_sparse(), lambda t: torch.empty(t.shape, device="meta")], ids=["sparse", "meta"]
+)
+def test_tensor_without_dense_data_is_refused_naming_the_key(capsys, tmp_path, seed0_state, make):
+    state = collections.OrderedDict(seed0_state)
+    state[UNET_KEY] = make(seed0_state[UNET_KEY])
+    path = save(tmp_path, "not_dense.pth", state)
+    rc, err = convert_cli(capsys, path, tmp_path / "out")
+    assert_refused(rc, err, path, tmp_path / "out", "1 tensor(s) cannot be read as dense arrays", UNET_KEY)
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16], ids=["float16", "bfloat16"])
+def test_half_precision_state_dict_converts_to_the_float32_cast_of_its_tensors(capsys, tmp_path, seed0_state, dtype):
+    half = collections.OrderedDict((k, v.to(dtype)) for k, v in seed0_state.items())
+    path = save(tmp_path, "half.pth", half)
+    out = tmp_path / "out"
+    assert main(["convert", str(path), str(out)]) == 0
+    name = str(dtype).removeprefix("torch.")
+    assert f"cast to float32: {len(half)} {name} tensors" in capsys.readouterr().out
+    params, meta = load_model(out)
+    assert meta.extra["cast_to_float32"] == {name: len(half)}
+
+    # The float32 cast of every tensor, through the float32 path (pos_enc is a checked constant, not a parameter).
+    cast = {k: v.float().numpy() for k, v in half.items()}
+    cast[POS_ENC_KEY] = seed0_state[POS_ENC_KEY].numpy()
+    expected, _ = state_dict_to_params(cast)
+    flat_ours, flat_expected = dict(_flat(params)), dict(_flat(expected))
+    assert flat_ours.keys() == flat_expected.keys()
+    for key, value in flat_expected.items():
+        assert flat_ours[key].dtype == np.float32, key
+        np.testing.assert_array_equal(flat_ours[key], value, err_msg=key)
+
+
+def test_zip_that_is_not_a_torch_file_is_called_not_a_pytorch_checkpoint(capsys, tmp_path):
+    path = tmp_path / "notes.pth"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("notes/readme.txt", "not a checkpoint")
+    rc, err = convert_cli(capsys, path, tmp_path / "out")
+    assert_refused(rc, err, path, tmp_path / "out", "not a PyTorch checkpoint", "torch.save")
+    assert "damaged" not in err and "StopIteration" not in err
+
+
+def test_directory_given_as_the_pth_is_called_a_directory(capsys, tmp_path):
+    path = tmp_path / "nomad.pth"
+    path.mkdir()
+    rc, err = convert_cli(capsys, path, tmp_path / "out")
+    assert_refused(rc, err, path, tmp_path / "out", "is a directory", "a .pth file is expected")
+    assert "no such file" not in err
 
 
 def test_module_prefix_is_accepted(tmp_path, seed0_state, seed0_params):
     from convert.commands import convert_file
-    from dcling_jax.models.store import load_model
 
     state = collections.OrderedDict((f"module.{k}", v) for k, v in seed0_state.items())
     out = tmp_path / "prefixed"

@@ -106,5 +106,5 @@ def test_import_bag_never_replaces_a_folder_it_did_not_write(tmp_path, capsys):
     (tmp_path / "out" / "run").mkdir(parents=True)
     (tmp_path / "out" / "run" / "notes.txt").write_text("mine")
     assert main(["data", "import-bag", str(tmp_path / "run"), str(tmp_path / "out"), "--image-topic", "/camera", "--odom-topic", "/odom", "--force"]) == 2
-    assert "is not a trajectory folder written by dcling-jax" in capsys.readouterr().err
+    assert "is not a trajectory folder as dcling-jax writes it" in capsys.readouterr().err
     assert [p.name for p in (tmp_path / "out" / "run").iterdir()] == ["notes.txt"]

@@ -243,5 +243,5 @@ def test_split_refuses_an_existing_split_unless_forced_and_never_replaces_other_
     (tmp_path / "s" / "d" / "test" / "notes.txt").write_text("mine")
     before = tree_digest(tmp_path / "s")
     assert main(split + ["--seed", "3", "--force"]) == 2
-    assert "s/d/test exists and is not a split folder written by dcling-jax" in one_line_error(capsys, "data split")
+    assert "s/d/test exists and is not a split folder as dcling-jax writes it" in one_line_error(capsys, "data split")
     assert tree_digest(tmp_path / "s") == before  # train/ passed the check but was not written either

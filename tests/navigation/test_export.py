@@ -11,14 +11,19 @@ import numpy as np
 import pytest
 
 from dcling_jax.cli import main
-from dcling_jax.navigation.export import load_exported
+from dcling_jax.navigation.export import ExportError, is_exported_policy, load_exported
 from dcling_jax.navigation.policy import Policy
 
 
 def test_exported_policy_in_a_fresh_process_matches_the_policy(tiny_nomad_checkpoint, tmp_path):
     out = tmp_path / "policy.bin"
-    assert main(["export", str(tiny_nomad_checkpoint), str(out), "--num-goals", "2", "--num-samples", "2"]) == 0
+    argv = ["export", str(tiny_nomad_checkpoint), str(out), "--num-goals", "2", "--num-samples", "2"]
+    assert main(argv) == 0
     assert main(["export", str(tiny_nomad_checkpoint), str(out)]) == 2  # exists, no --force
+    first = out.read_bytes()
+    assert main([*argv, "--force"]) == 0
+    assert is_exported_policy(out) and out.read_bytes() != first, "--force replaces a policy `dcling export` wrote"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.bin"], "no temporary left behind"
 
     rng = np.random.default_rng(0)
     obs = rng.integers(0, 256, (4, 32, 32, 3), dtype=np.uint8)
@@ -55,9 +60,49 @@ def test_exported_policy_in_a_fresh_process_matches_the_policy(tiny_nomad_checkp
     with pytest.raises(TypeError, match="takes 4 inputs"):
         run(obs, goals, mask)
 
+    legacy = tmp_path / "legacy.bin"  # as written before the header: the bare serialisation
+    legacy.write_bytes(run.exported.serialize())
+    assert not is_exported_policy(legacy)
+    assert load_exported(legacy).exported.in_avals == run.exported.in_avals
 
-def test_export_refuses_bad_shapes_and_missing_files(tiny_nomad_checkpoint, tmp_path):
-    assert main(["export", str(tiny_nomad_checkpoint), str(tmp_path / "a.bin"), "--num-goals", "0"]) == 2
-    assert main(["export", str(tmp_path / "missing"), str(tmp_path / "b.bin")]) == 2
-    with pytest.raises(FileNotFoundError, match="dcling export"):
+
+def export_refusal(capsys, argv: list[str], *phrases: str) -> str:
+    assert main(argv) == 2
+    message = capsys.readouterr().err.strip()
+    assert message.startswith("dcling export: ") and "\n" not in message, message
+    for phrase in phrases:
+        assert phrase in message, (phrase, message)
+    return message
+
+
+def test_export_refuses_bad_shapes_and_missing_files(capsys, tiny_nomad_checkpoint, tmp_path):
+    argv = ["export", str(tiny_nomad_checkpoint), str(tmp_path / "a.bin"), "--num-goals", "0"]
+    export_refusal(capsys, argv, "num_goals (0)")
+    export_refusal(capsys, ["export", str(tmp_path / "missing"), str(tmp_path / "b.bin")], str(tmp_path / "missing"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == [], "nothing written"
+    with pytest.raises(ExportError, match="dcling export"):
         load_exported(tmp_path / "missing.bin")
+
+
+def test_export_force_leaves_a_users_file_and_folder_untouched(capsys, tiny_nomad_checkpoint, tmp_path):
+    notes = tmp_path / "policy.bin"
+    notes.write_text("my notes about the robot\n")
+    argv = ["export", str(tiny_nomad_checkpoint), str(notes), "--force"]
+    export_refusal(capsys, argv, str(notes), "not a serialised policy as dcling-jax writes it")
+    assert notes.read_text() == "my notes about the robot\n"
+
+    folder = tmp_path / "out.bin"
+    folder.mkdir()
+    argv = ["export", str(tiny_nomad_checkpoint), str(folder), "--force"]
+    export_refusal(capsys, argv, str(folder), "is a directory")
+    assert list(folder.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bin", "policy.bin"], "no temporary left behind"
+
+
+def test_load_exported_refuses_a_file_that_is_not_an_export(tmp_path):
+    notes = tmp_path / "notes.bin"
+    notes.write_text("my notes about the robot\n")
+    with pytest.raises(ExportError, match="not a policy written by `dcling export`"):
+        load_exported(notes)
+    with pytest.raises(ExportError, match="is a directory"):
+        load_exported(tmp_path)
