@@ -4,8 +4,9 @@
 arrays of the tensors' own dtypes; `state_dict_to_params` converts strictly: every key consumed or knowingly
 dropped (`sa_layer.*`, both `_fc` heads), every shape checked against `NoMaD.init`, every value floating point
 and finite (float16, bfloat16 and float64 are cast to float32, and the report says so), `pos_enc` checked
-against its sinusoid table.
-`params_to_state_dict` goes back to a state_dict that the public code loads with `strict=True`.
+against its sinusoid table. `state_dict_buffers` gives that checked buffer for the model checkpoint to keep.
+`params_to_state_dict` goes back to a state_dict that the public code loads with `strict=True`, with the kept
+buffer written back bitwise (recomputed where none was kept).
 """
 
 from __future__ import annotations
@@ -190,8 +191,9 @@ def _unflatten(flat: dict[tuple[str, ...], np.ndarray]) -> dict:
 def state_dict_to_params(
     state: dict[str, np.ndarray], config: NomadConfig = NomadConfig(), source: str = "state_dict"
 ) -> tuple[dict, dict]:
-    """Convert strictly -> (Flax params, report). The report lists the dropped keys by group and, under
-    `cast_to_float32`, how many tensors of each other floating dtype were cast to float32."""
+    """Convert strictly -> (Flax params, report). The report lists the dropped keys by group, the checked
+    buffers (`buffers`, kept by `state_dict_buffers`) and, under `cast_to_float32`, how many tensors of each other
+    floating dtype were cast to float32."""
     layout = {e.key: e for e in torch_layout(config)}
     missing = [k for k in layout if k not in state]
     unexpected = [k for k in state if k not in layout]
@@ -250,29 +252,41 @@ def state_dict_to_params(
     for e in layout.values():
         if e.kind == "unused":
             dropped[e.key.split(".")[1] if "sa_layer" in e.key else e.key.rsplit(".", 1)[0]].append(e.key)
-        elif e.kind == "buffer":
-            dropped["checked buffer"].append(e.key)
     report = {
         "dropped": {k: len(v) for k, v in dropped.items()},
+        "buffers": [e.key for e in layout.values() if e.kind == "buffer"],
         "pos_enc_max_error": err,
         "cast_to_float32": dict(cast),
     }
     return _unflatten(flat), report
 
 
-def params_to_state_dict(params: dict, config: NomadConfig = NomadConfig()) -> "collections.OrderedDict":
+def state_dict_buffers(state: dict[str, np.ndarray], config: NomadConfig = NomadConfig()) -> dict[str, np.ndarray]:
+    """The state_dict's buffers (`pos_enc`) as float32 arrays by key: what a model checkpoint keeps so that
+    `params_to_state_dict` gives them back bitwise. For a state that `state_dict_to_params` accepted (which
+    checks them against the sinusoid table)."""
+    return {e.key: np.ascontiguousarray(state[e.key], dtype=np.float32) for e in torch_layout(config) if e.kind == "buffer"}
+
+
+def params_to_state_dict(
+    params: dict, config: NomadConfig = NomadConfig(), buffers: dict[str, np.ndarray] | None = None
+) -> "collections.OrderedDict":
     """Flax params -> an OrderedDict of torch tensors in the reference's key order, loadable with strict=True.
 
+    `pos_enc` is the converted file's buffer where `buffers` (`state_dict_buffers`) holds it, bit for bit,
+    else the sinusoid table computed by this machine's torch (which can differ from another CPU's by an ulp).
     Entries the forward pass never uses get well-defined values: `sa_layer.*` a copy of transformer layer 0
-    (what torch's deep copy of the template holds at construction), the `_fc` heads zeros, and `pos_enc` the
-    sinusoid table.
+    (what torch's deep copy of the template holds at construction), the `_fc` heads zeros.
     """
     import torch
 
     heads = config.mha_num_attention_heads
+    buffers = buffers or {}
     out = collections.OrderedDict()
     for e in torch_layout(config):
-        if e.kind == "buffer":
+        if e.kind == "buffer" and e.key in buffers:
+            value = np.asarray(buffers[e.key])
+        elif e.kind == "buffer":
             value = _torch_pos_enc(config.num_obs_frames + 1, config.encoding_size)
         elif "sa_layer." in e.key:
             value = to_torch(e.key.replace("sa_layer.", "sa_encoder.layers.0."), params, heads)

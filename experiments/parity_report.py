@@ -41,7 +41,7 @@ def seed0_params(workdir: Path) -> dict:
     """The seed-0 weights as a real torch file, converted by the `dcling convert` code path."""
     import torch
 
-    from convert.commands import convert_file
+    from convert.files import convert_file
     from dcling_jax.models.store import load_model
     from tests.conftest import reference_state_dict
 

@@ -25,7 +25,8 @@ Output in DIR (default experiments/results/<scale>): table{1,2,3}.md and .json, 
 figure5_waypoints.png, offline_predictions.npz, closed_loop/<model>/ (summaries and a top view per trial),
 runs/<name>/ (checkpoints, TensorBoard events and the run's config.yaml), configs/<name>.yaml (every training
 config as run), reproduce_config.yaml (the scale file and the arguments; a rerun with other settings into the
-same DIR is refused), timings.json (seconds per stage) and .jax_cache (XLA's persistent compilation cache).
+same DIR is refused) and timings.json (seconds per stage). XLA's persistent compilation cache is the user's
+(`dcling_jax.compilation_cache`: ~/.cache/dcling-jax/xla, or DCLING_COMPILATION_CACHE), shared with `dcling`.
 The scale files are experiments/scales/reproduce_<scale>.yaml.
 """
 
@@ -245,9 +246,9 @@ def main(argv=None) -> int:
     if scale.get("xla_flags"):  # before JAX starts its backend
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {scale['xla_flags']}".strip()
 
-    import jax
+    from dcling_jax import compilation_cache
 
-    jax.config.update("jax_compilation_cache_dir", str(out / ".jax_cache"))
+    compilation_cache.enable()  # shared by every output folder, so a new DIR of a scale run before compiles nothing
 
     from dcling_jax.sim.generate import generate_dataset
     from dcling_jax.sim.scenes import PRETRAIN_DOMAINS
@@ -283,8 +284,8 @@ def main(argv=None) -> int:
             raise SystemExit(f"{scale['finetune']['configs'][m]}: method {cfg.method!r} and its model must be {m!r} "
                              f"and the pre-training model {model_cfg.to_dict()}")
 
-    from dcling_jax.training.commands import load_init
     from dcling_jax.training.fit import fit
+    from dcling_jax.weights import load_init
 
     if args.init:
         init_path = args.init
@@ -335,7 +336,7 @@ def load_policies(init_path: Path, model_cfg, finetune_cfg, runs: Path) -> dict:
     """Zero-shot NoMaD (the pre-trained model) and the four fine-tuned models, as navigation Policies."""
     from dcling_jax.methods import get_method
     from dcling_jax.navigation.policy import Policy
-    from dcling_jax.training.commands import load_init
+    from dcling_jax.weights import load_init
 
     # The network of zero-shot NoMaD is nomad_ft's (the methods differ only in what trains), so it shares the
     # fine-tuned NoMaD's compiled functions.

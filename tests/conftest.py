@@ -4,6 +4,10 @@ Every compiled XLA program is kept in a persistent compilation cache (pytest's c
 `.pytest_cache/d/jax_compilation_cache`, also handed to child processes through JAX_* variables): the same
 program compiled again in another test or process (tiny train steps, the full-size encoder) loads instead.
 
+Tests marked `fast_compile` check plumbing, not numerics: they, and their child processes, compile with XLA's
+optimisation passes off (tests/helpers/compile_mode.py); every other test, and a `full_optimisation` test in a
+`fast_compile` module, compiles with full optimisation.
+
 The seed-0 weights follow the public rule (tests/reference/README in spirit: `default_rng([seed, index])`
 per state_dict entry, scaled by role) and are written with `torch.save`, then converted through the same
 code path as `dcling convert`.
@@ -20,6 +24,8 @@ import jax
 import numpy as np
 import pytest
 
+from tests.helpers import compile_mode
+
 REFERENCE = Path(__file__).parent / "reference"
 
 CACHE_SETTINGS = {
@@ -30,11 +36,33 @@ CACHE_SETTINGS = {
 
 
 def pytest_configure(config):
-    cache = getattr(config, "cache", None)
-    folder = cache.mkdir("jax_compilation_cache") if cache is not None else Path(tempfile.mkdtemp(prefix="jax_cache_"))
+    folder = _compilation_cache_folder(config)
     for name, value in {**CACHE_SETTINGS, "jax_compilation_cache_dir": str(folder)}.items():
         jax.config.update(name, value)
         os.environ[name.upper()] = str(value)
+    compile_mode.set_fast_compile(False)
+
+
+def _compilation_cache_folder(config) -> Path:
+    """pytest's cache folder; without it (-p no:cacheprovider) a new temporary folder, one per run (the workers
+    of a pytest-xdist run share it)."""
+    cache = getattr(config, "cache", None)
+    if cache is not None:
+        return cache.mkdir("jax_compilation_cache")
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None:
+        return Path(tempfile.mkdtemp(prefix="jax_cache_"))
+    folder = Path(tempfile.gettempdir()) / f"jax_cache_{run}"
+    folder.mkdir(exist_ok=True)
+    return folder
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    """Optimisation off for a `fast_compile` test, before its fixtures are set up (they may compile)."""
+    fast = item.get_closest_marker("fast_compile") is not None and item.get_closest_marker("full_optimisation") is None
+    if fast != compile_mode.is_fast_compile():
+        compile_mode.set_fast_compile(fast)
 
 
 def reference_state_dict(seed: int = 0) -> dict[str, np.ndarray]:
@@ -85,7 +113,7 @@ def seed0_pth(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def seed0_checkpoint(seed0_pth, tmp_path_factory) -> Path:
     """The seed-0 weights converted into a model checkpoint by the `dcling convert` code path."""
-    from convert.commands import convert_file
+    from convert.files import convert_file
 
     out = tmp_path_factory.mktemp("ckpt") / "nomad_seed0"
     convert_file(seed0_pth, out)

@@ -1,9 +1,9 @@
 """D-CLING's zero-init equivalence and ControlNet gradients, the frozen subtree, and the methods' parameter counts.
 
-A tiny config (EfficientNet width/depth 0.25 at 32 x 32, encoding 64, U-Net (16, 32, 64), one attention layer)
-keeps compilation short; every function is jitted once per shape and reused across hypothesis draws. The NoMaD
-weights are random draws into the shapes of `jax.eval_shape(init)` (no compilation), then put in place by
-`Method.init(config, key, nomad_params)`. Full-size counts use `jax.eval_shape` only.
+The tests' tiny model (tests/helpers/tiny.py: EfficientNet width/depth 0.25 at 32 x 32, encoding 32, U-Net
+(16, 32), one attention layer) keeps compilation short; every function is jitted once per shape and reused across
+hypothesis draws. The NoMaD weights are random draws into the shapes of `jax.eval_shape(init)` (no compilation),
+then put in place by `Method.init(config, key, nomad_params)`. Full-size counts use `jax.eval_shape` only.
 """
 
 from __future__ import annotations
@@ -31,17 +31,9 @@ from dcling_jax.training.loss import LossConfig
 from dcling_jax.training.optim import adamw
 from dcling_jax.training.state import TrainState
 from dcling_jax.training.steps import make_steps
+from tests.helpers.compile_mode import fast_compile
+from tests.helpers.tiny import BATCH, TINY, random_batch, random_params
 
-TINY = NomadConfig(
-    encoding_size=64,
-    width_mult=0.25,
-    depth_mult=0.25,
-    mha_num_attention_layers=1,
-    down_dims=(16, 32, 64),
-    diffusion_step_embed_dim=32,
-    image_size=(32, 32),
-)
-BATCH = 3
 DRAWS = settings(max_examples=4, deadline=None)
 
 
@@ -49,13 +41,9 @@ def n_params(tree) -> int:
     return sum(int(np.prod(np.shape(x))) for x in jax.tree.leaves(tree))
 
 
+@functools.cache
 def param_shapes(method_name: str, config: NomadConfig) -> dict:
     return get_method(method_name).param_shapes(config)
-
-
-def random_nomad_params(config: NomadConfig, seed: int) -> dict:
-    """A random 'pre-trained' NoMaD."""
-    return get_method("nomad").random_params(config, seed)
 
 
 def random_inputs(seed: int, goal_mask, timesteps, depth_scale: float) -> dict:
@@ -89,13 +77,17 @@ def forward_fn(method_name: str):
 
 @pytest.fixture(scope="module")
 def nomad_params():
-    return random_nomad_params(TINY, seed=0)
+    return random_params("nomad", seed=0)  # a random 'pre-trained' NoMaD
 
 
-@pytest.fixture(scope="module", params=["dcling", "dcling_rgb"])
+# dcling_rgb under -m slow (its init and forward compile for about 55 s on 2 cores): it is the same adapter with a
+# 3-channel input embedding, so the zero projections are covered in the default run by the dcling case, and what
+# differs by test_dcling_rgb_is_dcling_with_a_three_channel_copy.
+@pytest.fixture(scope="module", params=["dcling", pytest.param("dcling_rgb", marks=pytest.mark.slow)])
 def dcling_at_init(request, nomad_params):
     name = request.param
-    params = get_method(name).init(TINY, jax.random.key(1, impl="rbg"), nomad_params)
+    with fast_compile():  # the init program of `dcling train --init` (tests/training/test_train_cli.py)
+        params = get_method(name).init(TINY, jax.random.key(1, impl="rbg"), nomad_params)
     return name, params, forward_fn(name)
 
 
@@ -117,6 +109,19 @@ def test_dcling_at_init_is_nomad_bitwise(dcling_at_init, nomad_params, seed, goa
     ref_noise, ref_dist = forward_fn("nomad")(nomad_params, x)
     np.testing.assert_array_equal(np.asarray(noise), np.asarray(ref_noise), err_msg=name)
     np.testing.assert_array_equal(np.asarray(dist), np.asarray(ref_dist), err_msg=name)
+
+
+def test_nomad_ft_init_starts_from_the_given_nomad_and_trains_all_of_it(nomad_params):
+    """What `dcling train --init` gives full fine-tuning: exactly the pre-trained NoMaD, every parameter trainable."""
+    method = get_method("nomad_ft")
+    with fast_compile():  # the init program of `dcling train` for nomad_ft (tests/training/test_train_cli.py)
+        params = method.init(TINY, jax.random.key(3, impl="rbg"), nomad_params)
+    frozen, trainable = method.split(params)
+    assert not jax.tree.leaves(frozen)
+    flat, nomad = (traverse_util.flatten_dict(tree, sep="/") for tree in (trainable, nomad_params))
+    assert flat.keys() == nomad.keys()
+    for key, value in nomad.items():
+        np.testing.assert_array_equal(flat[key], value, err_msg=key)
 
 
 def test_dcling_init_puts_nomad_in_both_branches_and_zeroes_every_projection(dcling_at_init, nomad_params):
@@ -148,26 +153,13 @@ def recording(tx: optax.GradientTransformation) -> optax.GradientTransformation:
     return optax.GradientTransformation(init, update)
 
 
-def random_batch(seed: int) -> dict:
-    rng = np.random.default_rng(seed)
-    w, h = TINY.image_size
-    t = TINY.num_obs_frames
-    return {
-        "obs_frames": rng.integers(0, 256, (BATCH, t, h, w, 3), dtype=np.uint8),
-        "goal_image": rng.integers(0, 256, (BATCH, h, w, 3), dtype=np.uint8),
-        "obs_depth": rng.uniform(0, 1, (BATCH, t, h, w)).astype(np.float32),
-        "actions": np.cumsum(rng.uniform(0, 1, (BATCH, TINY.len_traj_pred, 2)), axis=1).astype(np.float32),
-        "distance": rng.integers(0, 20, (BATCH,), dtype=np.int32),
-        "action_mask": np.ones((BATCH,), np.float32),
-    }
-
-
 @pytest.fixture(scope="module")
 def dcling_training(nomad_params):
     """D-CLING from NoMaD with a constant LR 1e-3 (no warm-up: step 0 already moves the parameters); goals
     always visible, so that the distance loss, and with it Z_d's gradient, is on in every batch."""
     method = get_method("dcling")
-    frozen, trainable = method.split(method.init(TINY, jax.random.key(2, impl="rbg"), nomad_params))
+    with fast_compile():  # as in `dcling_at_init`
+        frozen, trainable = method.split(method.init(TINY, jax.random.key(2, impl="rbg"), nomad_params))
     tx = recording(adamw(1e-3))
     steps = make_steps(method, TINY, tx, ddpm_schedule(TINY.num_diffusion_iters), NOMAD_ACTION_STATS,
                        LossConfig(goal_mask_prob=0.0))
@@ -229,6 +221,21 @@ def test_full_size_nomad_ef_has_the_documented_parameter_count():
     assert n_params(trainable) == n_params(shapes) == expected
     documented = re.search(r"has ([\d,]+) parameters", early_fusion.__doc__.replace("\n", " ")).group(1)
     assert expected == int(documented.replace(",", ""))
+
+
+def test_dcling_rgb_is_dcling_with_a_three_channel_copy():
+    """The RGB-only ablation has D-CLING's tree and frozen split; only the copy's input embedding differs (3 -> 3
+    instead of RGB-D 4 -> 3), and it reads no depth."""
+    rgb, rgbd = (traverse_util.flatten_dict(param_shapes(name, TINY), sep="/") for name in ("dcling_rgb", "dcling"))
+    assert rgb.keys() == rgbd.keys()
+    assert {k for k in rgb if rgb[k].shape != rgbd[k].shape} == {"rgbd_input/kernel"}
+    assert (rgb["rgbd_input/kernel"].shape, rgbd["rgbd_input/kernel"].shape) == ((3, 3), (4, 3))
+    splits = [
+        [set(traverse_util.flatten_dict(part, sep="/")) for part in get_method(name).split(param_shapes(name, TINY))]
+        for name in ("dcling_rgb", "dcling")
+    ]
+    assert splits[0] == splits[1]
+    assert not get_method("dcling_rgb").needs_depth and get_method("dcling").needs_depth
 
 
 def test_full_size_dcling_trains_the_copy_and_projections_and_freezes_nomad():

@@ -33,11 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from dcling_jax import diffusion
-from dcling_jax.actions import get_action
+from dcling_jax import sampler
 from dcling_jax.data.config import DatasetSpec
 from dcling_jax.data.format import DatasetError
-from dcling_jax.data.images import imagenet_normalize
 from dcling_jax.data.loader import make_loader
 from dcling_jax.evaluation.metrics import best_of_samples_metrics, trajectory_metrics
 
@@ -114,13 +112,8 @@ def draw_sequences(
 
 def _sample_fn(params, obs, goal, obs_depth, key, num_samples, method, config, stats):
     """obs uint8 (B, T, H, W, 3), goal uint8 (B, H, W, 3) -> waypoints (B, S, 8, 2) spacing units, goals visible."""
-    b = obs.shape[0]
-    context = method.encode(config, params, imagenet_normalize(obs), imagenet_normalize(goal), jnp.zeros(b, jnp.int32), obs_depth)
-    flat_context = jax.tree.map(lambda c: jnp.repeat(c, num_samples, axis=0), context)
-    schedule = diffusion.ddpm_schedule(config.num_diffusion_iters)
-    init, steps = diffusion.sampling_noise(key, schedule, (b * num_samples, config.len_traj_pred, 2))
-    result = diffusion.sample(schedule, lambda x, t: method.predict_noise(config, params, x, t, flat_context), init, steps)
-    return get_action(result.actions, stats).reshape(b, num_samples, config.len_traj_pred, 2)
+    goal_mask = jnp.zeros(obs.shape[0], jnp.int32)
+    return sampler.sample(method, config, stats, params, obs, goal, goal_mask, obs_depth, key, num_samples)[0]
 
 
 _sample_jit = jax.jit(_sample_fn, static_argnames=("num_samples", "method", "config", "stats"))

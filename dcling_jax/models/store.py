@@ -1,8 +1,11 @@
 """A model checkpoint: a directory that holds everything needed to run a model, and nothing for training.
 
-Layout: `<dir>/params/` (an orbax PyTree checkpoint of the parameter tree) and `<dir>/model.json` with the
-method name, the model config (`NomadConfig`), the action statistics and free-form provenance. `dcling convert`
-writes one; `Policy.from_checkpoint` and `dcling train --init` read it.
+Layout: `<dir>/params/` (an orbax PyTree checkpoint of the parameter tree), `<dir>/model.json` with the
+method name, the model config (`NomadConfig`), the action statistics and free-form provenance, and, for a model
+converted from another framework's file, `<dir>/buffers/` (an orbax checkpoint of the source file's buffers by
+their keys there, e.g. NoMaD's `pos_enc`, which the model recomputes but a conversion back writes bitwise).
+`dcling convert` writes one; `dcling_jax.weights` reads it (for `Policy.from_checkpoint`, `dcling train --init`,
+`dcling export-torch`).
 
 Writing is atomic: the checkpoint is built in a temporary sibling directory and renamed into place, so a
 failure never leaves a partial directory behind. An existing output is replaced only by the rule of
@@ -29,6 +32,7 @@ from dcling_jax.models.config import NomadConfig
 
 META_FILE = "model.json"
 PARAMS_DIR = "params"
+BUFFERS_DIR = "buffers"
 
 
 class ModelCheckpointError(UserError):
@@ -63,13 +67,16 @@ def is_model_checkpoint(path: str | Path) -> bool:
 
 def is_saved_model(path: str | Path) -> bool:
     """Whether `path` is a folder exactly as `save_model` leaves it: nothing but `model.json` (a JSON object
-    with one key per `ModelMeta` field) and the `params/` folder. The test for replacing an output, so it is
-    strict: anything else in the folder may be the user's."""
+    with one key per `ModelMeta` field), the `params/` folder and, if buffers were kept, the `buffers/` folder.
+    The test for replacing an output, so it is strict: anything else in the folder may be the user's."""
     path = Path(path)
-    meta, params = path / META_FILE, path / PARAMS_DIR
-    if path.is_symlink() or not path.is_dir() or {p.name for p in path.iterdir()} != {META_FILE, PARAMS_DIR}:
+    meta, params, buffers = path / META_FILE, path / PARAMS_DIR, path / BUFFERS_DIR
+    names = {p.name for p in path.iterdir()} if path.is_dir() and not path.is_symlink() else None
+    if names not in ({META_FILE, PARAMS_DIR}, {META_FILE, PARAMS_DIR, BUFFERS_DIR}):
         return False
     if meta.is_symlink() or not meta.is_file() or params.is_symlink() or not params.is_dir():
+        return False
+    if BUFFERS_DIR in names and (buffers.is_symlink() or not buffers.is_dir()):
         return False
     try:
         data = json.loads(meta.read_text())
@@ -124,14 +131,19 @@ def atomic_file(path: str | Path):
         shutil.rmtree(holder)
 
 
-def save_model(out_dir: str | Path, params: dict, meta: ModelMeta, force: bool = False) -> Path:
-    """Write `params` and `meta` as a model checkpoint at `out_dir` (atomically). An existing `out_dir` is
-    replaced only with `force` and only if `save_model` wrote it (`check_model_output`)."""
+def save_model(
+    out_dir: str | Path, params: dict, meta: ModelMeta, force: bool = False, buffers: dict | None = None
+) -> Path:
+    """Write `params` and `meta` (and `buffers`, {state_dict key: array} of a converted file, if any) as a
+    model checkpoint at `out_dir` (atomically). An existing `out_dir` is replaced only with `force` and only if
+    `save_model` wrote it (`check_model_output`)."""
     replace = check_model_output(out_dir, force)
     params = jax.tree.map(np.asarray, params)
     with atomic_directory(out_dir, replace) as tmp:
         with ocp.PyTreeCheckpointer() as ckptr:
             ckptr.save(tmp / PARAMS_DIR, params)
+            if buffers:
+                ckptr.save(tmp / BUFFERS_DIR, {k: np.asarray(v) for k, v in buffers.items()})
         (tmp / META_FILE).write_text(json.dumps(meta.to_json(), indent=2))
     return Path(out_dir)
 
@@ -159,6 +171,23 @@ def load_model(path: str | Path) -> tuple[dict, ModelMeta]:
             f"{path / PARAMS_DIR}: the parameters cannot be read ({_reason(err)}); convert or save the model again"
         ) from err
     return jax.tree.map(np.asarray, params), meta
+
+
+def load_buffers(path: str | Path) -> dict[str, np.ndarray]:
+    """The source file's buffers a model checkpoint keeps ({state_dict key: array}); {} for one without them
+    (models not converted from a file, or converted before buffers were kept). An unreadable `buffers/`
+    raises ModelCheckpointError."""
+    folder = Path(path).absolute() / BUFFERS_DIR
+    if not folder.is_dir():
+        return {}
+    try:
+        with ocp.PyTreeCheckpointer() as ckptr:
+            buffers = ckptr.restore(folder)
+    except Exception as err:  # orbax and tensorstore raise many types for missing or damaged files
+        raise ModelCheckpointError(
+            f"{folder}: the buffers cannot be read ({_reason(err)}); convert the model again"
+        ) from err
+    return {k: np.asarray(v) for k, v in buffers.items()}
 
 
 def _reason(err: Exception, limit: int = 200) -> str:

@@ -1,8 +1,8 @@
 """A checkpoint as a navigation policy: camera frames and goal images in, waypoints and distances out.
 
-`Policy.from_checkpoint(dir)` reads any checkpoint this project writes: a model checkpoint (`models/store.py`,
-e.g. from `dcling convert`) or a training work directory (the newest step; the EMA weights merged with the
-frozen ones). The method registry (`methods.py`) supplies the model, so NoMaD, D-CLING and the baselines all
+`Policy.from_checkpoint(dir)` reads any checkpoint this project writes through `dcling_jax.weights`: a model
+checkpoint (`models/store.py`, e.g. from `dcling convert`) or a training work directory (the newest step; the
+EMA weights merged with the frozen ones). The method registry (`methods.py`) supplies the model, so NoMaD, D-CLING and the baselines all
 run through the same code.
 
 Inputs (all numpy or jax arrays):
@@ -19,94 +19,25 @@ deltas; multiply by `actions.deployment_metres_per_unit()` for metres on the rob
 float32 (G,) predicted temporal distance to each goal in frames. A context is the model's opaque pytree with a
 leading goal axis ((G, 256) for NoMaD, {"rgb", "depth"} for D-CLING).
 
-Every entry point is one `jax.jit` function, compiled once per input shape: all goals and samples go in one
-batch and the denoising steps run inside one `lax.scan` (`diffusion.sample`).
+Every entry point is one `jax.jit` function over `dcling_jax.sampler` (the one sampler, which offline evaluation
+and validation during training call too), compiled once per input shape: all goals and samples go in one batch
+and the denoising steps run inside one `lax.scan` (`diffusion.sample`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dcling_jax import diffusion
-from dcling_jax.actions import ActionStats, get_action
-from dcling_jax.data.images import imagenet_normalize, resize, resize_depth
-from dcling_jax.errors import UserError
+from dcling_jax import sampler
+from dcling_jax.actions import ActionStats
+from dcling_jax.data.images import resize, resize_depth
 from dcling_jax.methods import Method, get_method
 from dcling_jax.models.config import NomadConfig
-from dcling_jax.models.store import is_model_checkpoint, load_model
-
-DEFAULT_MAX_DEPTH_M = 10.0
-NOMAD_METHODS = ("nomad", "nomad_ft")
-
-
-@dataclasses.dataclass(frozen=True)
-class PolicyCheckpoint:
-    """What a checkpoint holds for inference. params: numpy parameter tree of the method's model."""
-
-    method: str
-    config: NomadConfig
-    params: dict
-    action_stats: ActionStats
-    max_depth_m: float
-    source: str
-
-
-def read_checkpoint(ckpt_dir: str | Path) -> PolicyCheckpoint:
-    """A model checkpoint, a training work directory or its `checkpoints/` folder (newest step that restores, EMA
-    weights) -> PolicyCheckpoint. Reading moves nothing: a damaged step is skipped with a warning, and only
-    training sets it aside."""
-    path = Path(ckpt_dir).absolute()
-    if is_model_checkpoint(path):
-        params, meta = load_model(path)
-        max_depth_m = float(meta.extra.get("max_depth_m", DEFAULT_MAX_DEPTH_M))
-        return PolicyCheckpoint(
-            meta.method, meta.config, params, ActionStats.from_dict(meta.action_stats), max_depth_m, str(path)
-        )
-    return _read_training_run(path / "checkpoints" if (path / "checkpoints").is_dir() else path)
-
-
-def _read_training_run(path: Path) -> PolicyCheckpoint:
-    from dcling_jax.training.checkpoint import Checkpointer, CheckpointError, saved_steps
-
-    if not path.is_dir():
-        raise CheckpointError(f"{path} does not exist; give a model checkpoint or a training work directory")
-    if not saved_steps(path):
-        raise CheckpointError(
-            f"{path} is neither a model checkpoint (no model.json) nor a training run (no checkpoints/ or step "
-            "folders); give the folder `dcling convert` or `dcling train --workdir` wrote"
-        )
-    with Checkpointer(path, save_every_steps=1, keep=1, metadata={}) as checkpointer:
-        restored = checkpointer.restore_latest(set_aside=False)
-    for key in ("method", "model", "action_stats"):
-        if key not in restored.metadata:
-            raise CheckpointError(f"checkpoint {path}/{restored.step}: metadata lacks {key!r}; was it written by `dcling train`?")
-    method = get_method(restored.metadata["method"])
-    params = method.merge(restored.frozen or {}, restored.state["ema"])
-    max_depth_m = float(restored.metadata.get("config", {}).get("max_depth_m", DEFAULT_MAX_DEPTH_M))
-    return PolicyCheckpoint(
-        method.name,
-        NomadConfig.from_dict(restored.metadata["model"]),
-        jax.tree.map(np.asarray, params),
-        ActionStats.from_dict(restored.metadata["action_stats"]),
-        max_depth_m,
-        f"{path}/{restored.step}",
-    )
-
-
-def load_nomad_params(ckpt_dir: str | Path) -> tuple[dict, NomadConfig]:
-    """NoMaD parameters (numpy tree) and config of a checkpoint of method nomad or nomad_ft (for export-torch)."""
-    ckpt = read_checkpoint(ckpt_dir)
-    if ckpt.method not in NOMAD_METHODS:
-        raise UserError(
-            f"{ckpt.source} holds a {ckpt.method!r} model; only NoMaD checkpoints (methods {list(NOMAD_METHODS)}) "
-            "can be written as a PyTorch NoMaD state_dict"
-        )
-    return ckpt.params, ckpt.config
+from dcling_jax.weights import DEFAULT_MAX_DEPTH_M, read_checkpoint
 
 
 class Policy:
@@ -159,7 +90,7 @@ class Policy:
 
     def sampling_noise(self, key: jax.Array, num_goals: int, num_samples: int) -> tuple[jax.Array, jax.Array]:
         """The (init_noise (G, S, 8, 2), step_noises (steps, G, S, 8, 2)) that `sample` draws from `key`."""
-        return _noise(key, self.config, num_goals, num_samples)
+        return sampler.draw_noise(key, self.config, num_goals, num_samples)
 
     def rollout(self, obs, goals, goal_mask, init_noise, step_noises, obs_depth=None) -> dict:
         """The path of `sample` below the uint8 front end, with explicit noise, for parity checks.
@@ -226,57 +157,29 @@ def _check_mask(goal_mask, num_goals: int) -> jax.Array:
     return mask
 
 
-# ---- traced functions: (method, config, stats) are static ------------------------------------------------
+# ---- traced functions over `sampler`: (method, config, stats) are static ------------------------------------
+# One observation window against G goals: the observation gets a leading axis of 1 and the model broadcasts it.
 
 
 def _encode_fn(params, obs, goals, goal_mask, obs_depth, method, config):
-    """obs (T, H, W, 3), goals (G, H, W, 3): uint8 or normalised float -> (context, distances (G,))."""
-    if obs.dtype == jnp.uint8:
-        obs, goals = imagenet_normalize(obs), imagenet_normalize(goals)
-    # One observation against G goals: the model encodes the observation once and broadcasts it.
     obs_depth = None if obs_depth is None else obs_depth[None]
-    context = method.encode(config, params, obs[None], goals, goal_mask, obs_depth)
-    distances = method.predict_distance(config, params, context)[:, 0]
-    return context, distances
-
-
-def _denoise(params, context, init_noise, step_noises, method, config) -> diffusion.SampleResult:
-    """context (G, ...), noise (G, S, 8, 2) and (steps, G, S, 8, 2) -> SampleResult over G * S rows, goal-major."""
-    g, s = init_noise.shape[:2]
-    flat_context = jax.tree.map(lambda c: jnp.repeat(c, s, axis=0), context)
-
-    def denoise_fn(x, t):
-        return method.predict_noise(config, params, x, t, flat_context)
-
-    flat_init = init_noise.reshape((g * s,) + init_noise.shape[2:])
-    flat_steps = step_noises.reshape(step_noises.shape[:1] + flat_init.shape)
-    return diffusion.sample(diffusion.ddpm_schedule(config.num_diffusion_iters), denoise_fn, flat_init, flat_steps)
-
-
-def _noise(key, config, num_goals: int, num_samples: int):
-    shape = (num_goals, num_samples, config.len_traj_pred, 2)
-    return diffusion.sampling_noise(key, diffusion.ddpm_schedule(config.num_diffusion_iters), shape)
-
-
-def _waypoints(naction, num_goals: int, stats) -> jax.Array:
-    return get_action(naction, stats).reshape((num_goals, -1) + naction.shape[1:])
+    return sampler.encode(method, config, params, obs[None], goals, goal_mask, obs_depth)
 
 
 def _sample_actions_fn(params, context, key, num_samples, method, config, stats):
-    g = jax.tree.leaves(context)[0].shape[0]
-    result = _denoise(params, context, *_noise(key, config, g, num_samples), method, config)
-    return _waypoints(result.actions, g, stats)
+    return sampler.sample_waypoints(method, config, stats, params, context, key, num_samples)
 
 
 def _sample_fn(params, obs, goals, goal_mask, obs_depth, key, num_samples, method, config, stats):
-    context, distances = _encode_fn(params, obs, goals, goal_mask, obs_depth, method, config)
-    return _sample_actions_fn(params, context, key, num_samples, method, config, stats), distances
+    obs_depth = None if obs_depth is None else obs_depth[None]
+    waypoints, distances, _ = sampler.sample(method, config, stats, params, obs[None], goals, goal_mask, obs_depth, key, num_samples)
+    return waypoints, distances
 
 
 def _rollout_fn(params, obs, goals, goal_mask, obs_depth, init_noise, step_noises, method, config, stats):
     g = goals.shape[0]
     context, distances = _encode_fn(params, obs, goals, goal_mask, obs_depth, method, config)
-    result = _denoise(params, context, init_noise, step_noises, method, config)
+    result = sampler.denoise(method, config, params, context, init_noise, step_noises)
 
     def per_goal(x):  # (steps, G * S, 8, 2) -> (steps, G, S, 8, 2)
         return x.reshape(x.shape[:1] + (g, -1) + x.shape[2:])
@@ -288,7 +191,7 @@ def _rollout_fn(params, obs, goals, goal_mask, obs_depth, init_noise, step_noise
         "pred_x0": per_goal(result.pred_x0),
         "trajectory": per_goal(result.trajectory),
         "naction": result.actions.reshape((g, -1) + result.actions.shape[1:]),
-        "waypoints": _waypoints(result.actions, g, stats),
+        "waypoints": sampler.to_waypoints(result.actions, g, stats),
     }
 
 

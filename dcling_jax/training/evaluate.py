@@ -18,8 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dcling_jax.actions import ActionStats, get_action, naction_from_waypoints
-from dcling_jax.diffusion import DDPMSchedule, add_noise, sample, sampling_noise
+from dcling_jax import sampler
+from dcling_jax.actions import ActionStats, naction_from_waypoints
+from dcling_jax.diffusion import DDPMSchedule, add_noise
 from dcling_jax.evaluation.metrics import ade, fde
 from dcling_jax.methods import Method
 from dcling_jax.models.config import NomadConfig
@@ -28,22 +29,20 @@ from dcling_jax.training.loss import model_inputs
 EPS = 1e-2
 
 
-def make_sampler(method: Method, config: NomadConfig, schedule: DDPMSchedule, stats: ActionStats) -> Callable:
+def make_sampler(method: Method, config: NomadConfig, stats: ActionStats) -> Callable:
     """(params, batch, goal_mask, key) -> (waypoints (B, 8, 2) spacing units, context): one sample each."""
 
     def sample_waypoints(params, batch, goal_mask, key):
         obs, goal, depth = model_inputs(batch, method)
-        context = method.encode(config, params, obs, goal, goal_mask, depth)
-        init, steps = sampling_noise(key, schedule, batch["actions"].shape)
-        result = sample(schedule, lambda x, t: method.predict_noise(config, params, x, t, context), init, steps)
-        return get_action(result.actions, stats), context
+        waypoints, _, context = sampler.sample(method, config, stats, params, obs, goal, goal_mask, depth, key, 1)
+        return waypoints[:, 0], context
 
     return sample_waypoints
 
 
 def make_eval_batch(method: Method, config: NomadConfig, schedule: DDPMSchedule, stats: ActionStats) -> Callable:
     """A jitted (params, batch, key, metres_per_unit) -> {name: (sum, weight)} for one batch."""
-    sample_waypoints = make_sampler(method, config, schedule, stats)
+    sample_waypoints = make_sampler(method, config, stats)
 
     def eval_batch(params, batch, key, metres_per_unit):
         obs, goal, depth = model_inputs(batch, method)

@@ -35,7 +35,7 @@ from dcling_jax.training.evaluate import (
     make_sampler,
     waypoint_figure,
 )
-from dcling_jax.training.logging import (
+from dcling_jax.training.events import (
     EventWriter,
     figure_image,
     print_summary,
@@ -122,7 +122,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
 
     steps = make_steps(method, model_config, tx, schedule, stats, LossConfig(config.alpha, config.goal_mask_prob), lr_schedule)
     eval_batch = make_eval_batch(method, model_config, schedule, stats)
-    sampler = jax.jit(make_sampler(method, model_config, schedule, stats))
+    sampler = jax.jit(make_sampler(method, model_config, stats))
     test_sets = [
         (spec, make_loader([spec], "test", local_batch, config.seed, shuffle=True, **loader_args))
         for spec in specs

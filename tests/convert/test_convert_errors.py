@@ -211,7 +211,7 @@ def test_directory_given_as_the_pth_is_called_a_directory(capsys, tmp_path):
 
 
 def test_module_prefix_is_accepted(tmp_path, seed0_state, seed0_params):
-    from convert.commands import convert_file
+    from convert.files import convert_file
 
     state = collections.OrderedDict((f"module.{k}", v) for k, v in seed0_state.items())
     out = tmp_path / "prefixed"

@@ -7,6 +7,8 @@ requires: exactly the reference manifest's keys, in its order, with its shapes a
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -92,3 +94,38 @@ def test_export_torch_cli_writes_a_loadable_state_dict(capsys, tmp_path, seed0_c
     assert str(out) in err and "--force" in err
     assert main(["export-torch", str(seed0_checkpoint), str(out), "--force"]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == [out.name], "no temporary file left behind"
+
+
+def bits(tensor: torch.Tensor) -> np.ndarray:
+    return tensor.numpy().view(np.uint32)
+
+
+def test_convert_then_export_torch_gives_back_every_tensor_bitwise_pos_enc_included(tmp_path, seed0_params):
+    """A file made on another CPU, whose pos_enc differs from this machine's sinusoid table by an ulp in some
+    entries (within the conversion's tolerance): the model checkpoint keeps the buffer and export-torch writes
+    it back, so the round trip is the file bit for bit. A checkpoint without the buffer (written before buffers
+    were kept) still exports, with the table recomputed here."""
+    source = params_to_state_dict(seed0_params, NomadConfig())  # unused entries as export writes them
+    table = source[POS_ENC_KEY].numpy()
+    other_cpu = table.copy()
+    other_cpu.reshape(-1)[1::7] = np.nextafter(other_cpu.reshape(-1)[1::7], np.float32(np.inf))
+    source[POS_ENC_KEY] = torch.from_numpy(other_cpu)
+    pth, ckpt, back = tmp_path / "other_cpu.pth", tmp_path / "ckpt", tmp_path / "back.pth"
+    torch.save(source, pth)
+
+    assert main(["convert", str(pth), str(ckpt)]) == 0
+    assert main(["export-torch", str(ckpt), str(back)]) == 0
+    original = torch.load(pth, map_location="cpu", weights_only=True)
+    exported = torch.load(back, map_location="cpu", weights_only=True)
+    assert list(exported) == list(original)
+    for key, value in original.items():
+        assert exported[key].dtype == value.dtype and exported[key].shape == value.shape, key
+        np.testing.assert_array_equal(bits(exported[key]), bits(value), err_msg=key)
+    assert not np.array_equal(bits(exported[POS_ENC_KEY]), table.view(np.uint32)), "the file's buffer, not the table"
+
+    shutil.rmtree(ckpt / "buffers")
+    assert main(["export-torch", str(ckpt), str(back), "--force"]) == 0
+    exported = torch.load(back, map_location="cpu", weights_only=True)
+    np.testing.assert_array_equal(bits(exported[POS_ENC_KEY]), table.view(np.uint32))
+    for key in (k for k in original if k != POS_ENC_KEY):
+        np.testing.assert_array_equal(bits(exported[key]), bits(original[key]), err_msg=key)

@@ -1,6 +1,6 @@
 """`dcling export-torch CKPT OUT.pth` refuses a CKPT it cannot use with one line naming it, and writes nothing.
 
-The errors come from the readers (`store.load_model`, `policy.read_checkpoint`) as UserErrors, which the
+The errors come from the readers (`store.load_model`, `weights.read_checkpoint`) as UserErrors, which the
 `dcling` command prints; the command itself catches nothing.
 """
 

@@ -2,13 +2,13 @@
 benchmark's default batch size, so its sampler compiles once per session."""
 
 import pytest
-from evaluation_tiny import TINY, random_nomad_params
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.methods import get_method
 from dcling_jax.navigation.policy import Policy
+from tests.helpers.tiny import TINY, random_params
 
 
 @pytest.fixture(scope="session")
 def tiny_policy():
-    return Policy(get_method("nomad"), TINY, random_nomad_params(TINY), NOMAD_ACTION_STATS)
+    return Policy(get_method("nomad"), TINY, random_params("nomad", seed=0), NOMAD_ACTION_STATS)

@@ -6,7 +6,6 @@ import jax
 import numpy as np
 import pytest
 import yaml
-from evaluation_tiny import TINY
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.cli import main as cli_main
@@ -14,6 +13,9 @@ from dcling_jax.data.config import DatasetSpec
 from dcling_jax.data.synthetic import write_synthetic_dataset
 from dcling_jax.evaluation import offline
 from dcling_jax.models.store import ModelMeta, save_model
+from tests.helpers.tiny import TINY
+
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
 SPACING_M = 0.25  # the synthetic dataset's metres per frame
 

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from tiny_checkpoints import write_tiny_checkpoint
+
+from tests.helpers.tiny import write_tiny_checkpoint
 
 
 @pytest.fixture(scope="session")

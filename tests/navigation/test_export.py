@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -13,6 +14,8 @@ import pytest
 from dcling_jax.cli import main
 from dcling_jax.navigation.export import ExportError, is_exported_policy, load_exported
 from dcling_jax.navigation.policy import Policy
+
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
 
 def test_exported_policy_in_a_fresh_process_matches_the_policy(tiny_nomad_checkpoint, tmp_path):
@@ -106,3 +109,31 @@ def test_load_exported_refuses_a_file_that_is_not_an_export(tmp_path):
         load_exported(notes)
     with pytest.raises(ExportError, match="is a directory"):
         load_exported(tmp_path)
+
+
+@pytest.mark.parametrize("setting", [None, "off"])
+def test_dcling_export_turns_on_the_user_compilation_cache_unless_off(tiny_nomad_checkpoint, tmp_path, setting):
+    """A child process without the tests' JAX cache: `dcling export` points JAX at $XDG_CACHE_HOME/dcling-jax/xla
+    (what it compiles next is stored there), and DCLING_COMPILATION_CACHE=off leaves the cache off."""
+    script = textwrap.dedent(
+        f"""
+        import jax
+        import jax.numpy as jnp
+        from dcling_jax.cli import main
+        assert main(["export", {str(tiny_nomad_checkpoint)!r}, {str(tmp_path / "policy.bin")!r}]) == 0
+        jax.jit(lambda x: jnp.sin(x) * 2)(jnp.arange(3.0)).block_until_ready()
+        print(jax.config.jax_compilation_cache_dir)
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "DCLING_COMPILATION_CACHE")}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # the tiny program above compiles in milliseconds
+    if setting:
+        env["DCLING_COMPILATION_CACHE"] = setting
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    folder = tmp_path / "cache" / "dcling-jax" / "xla"
+    if setting == "off":
+        assert done.stdout.strip().endswith("None") and not (tmp_path / "cache").exists()
+    else:
+        assert done.stdout.strip().endswith(str(folder)) and any(folder.iterdir()), "nothing was cached"

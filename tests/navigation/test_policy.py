@@ -6,13 +6,16 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
-from tiny_checkpoints import TINY
 
 from dcling_jax.actions import deployment_metres_per_unit
 from dcling_jax.data.images import imagenet_normalize, resize
 from dcling_jax.errors import UserError
-from dcling_jax.navigation.policy import Policy, load_nomad_params
+from dcling_jax.navigation.policy import Policy
 from dcling_jax.navigation.topomap import Navigator, NavigatorController
+from dcling_jax.weights import load_nomad_params
+from tests.helpers.tiny import TINY, random_params
+
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
 # Row 0 of pred_x0 divides by sqrt(alphas_cumprod[9]) = 0.0049, which turns ~2e-6 rounding into ~2e-4.
 TOLERANCES = {"context": 1e-4, "noise_pred": 1e-4, "pred_x0_t9": 1e-3, "pred_x0": 1e-4, "trajectory": 1e-4,
@@ -29,6 +32,7 @@ def seed0_policy(seed0_checkpoint):
     return Policy.from_checkpoint(seed0_checkpoint)
 
 
+@pytest.mark.full_optimisation  # the reference tolerances
 @pytest.mark.parametrize("run, index, mask, cond", [("gc", 0, 0, "out_obsgoal_cond_nomask"), ("ex", 1, 1, "out_obsgoal_cond_mask")])
 def test_policy_reproduces_the_reference_deployment_runs(seed0_policy, ref, run, index, mask, cond):
     out = seed0_policy.rollout(
@@ -183,14 +187,12 @@ def test_controller_from_checkpoint_acts(tiny_nomad_checkpoint):
 
 
 def test_a_training_work_dir_loads_its_newest_good_ema_weights_and_moves_nothing(tmp_path):
-    from tiny_checkpoints import random_params
-
     from dcling_jax.methods import get_method
-    from dcling_jax.navigation.policy import read_checkpoint
     from dcling_jax.training.checkpoint import Checkpointer
+    from dcling_jax.weights import read_checkpoint
 
     method = get_method("dcling")
-    frozen, trainable = method.split(random_params("dcling", TINY, seed=2))
+    frozen, trainable = method.split(random_params("dcling", seed=2))
     metadata = {"method": "dcling", "config": {"max_depth_m": 7.0}, "model": TINY.to_dict(),
                 "action_stats": {"min": [-1.0, -2.0], "max": [3.0, 2.0]}}
     checkpoints = tmp_path / "checkpoints"

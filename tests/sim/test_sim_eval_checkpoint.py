@@ -9,12 +9,21 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from dcling_jax.cli import main
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.store import META_FILE, ModelMeta
 from dcling_jax.sim.scenes import SCENARIOS
 
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
+
+# -m slow: the full-size policy compiles for about 20 s on 2 cores. Covered in the default run piece by piece:
+# `dcling sim eval` over every scenario (tests/sim/test_sim_episodes.py::test_cli_eval_builds_the_controller_...),
+# a controller built from a checkpoint (tests/navigation/test_policy.py::test_controller_from_checkpoint_acts) and
+# the converted full-size checkpoint through the Policy (test_policy_reproduces_the_reference_deployment_runs).
+@pytest.mark.slow
 def test_sim_eval_runs_all_scenarios_with_a_converted_checkpoint(seed0_checkpoint, tmp_path, capsys):
     meta = ModelMeta.from_json(json.loads((seed0_checkpoint / META_FILE).read_text()))
     assert meta.config == NomadConfig()  # the full-size model

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import jax
 import pytest
+
 
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory) -> Path:
@@ -20,24 +20,16 @@ def tiny_data(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_nomad_model(tmp_path_factory) -> Path:
-    """A randomly initialised NoMaD with the tiny configs' model, saved as a model checkpoint (for --init)."""
-    from train_runs import CONFIGS
+    """A random NoMaD with the tiny configs' model (tests/helpers/tiny.py), saved as a model checkpoint (for --init)."""
+    from tests.helpers.tiny import write_tiny_checkpoint
 
-    from dcling_jax.actions import NOMAD_ACTION_STATS
-    from dcling_jax.methods import get_method
-    from dcling_jax.models.store import ModelMeta, save_model
-    from dcling_jax.training.config import load_config
-
-    model = load_config(CONFIGS / "nomad_ft_tiny.yaml").model
-    params = get_method("nomad").init(model, jax.random.key(42))
-    meta = ModelMeta("nomad", model, NOMAD_ACTION_STATS.to_dict(), {})
-    return save_model(tmp_path_factory.mktemp("init") / "nomad", params, meta)
+    return write_tiny_checkpoint(tmp_path_factory.mktemp("init") / "nomad", "nomad", seed=42)
 
 
 @pytest.fixture(scope="session")
 def nomad_ft_reference(tiny_data, tmp_path_factory) -> Path:
     """The work directory of an uninterrupted nomad_ft tiny run with `REFERENCE_SETS` (one device, in process)."""
-    from train_runs import (
+    from tests.helpers.train_runs import (
         REFERENCE_SAVED,
         REFERENCE_SETS,
         checkpoint_steps,

@@ -69,6 +69,17 @@ def test_small_configs_share_the_architecture_of_the_small_pretraining():
         assert 16 <= config.batch_size <= 32
 
 
+def test_tiny_configs_have_the_tests_tiny_model_and_batch():
+    """The tests compile one tiny architecture: the CLI runs of the tiny configs and tests/helpers/tiny.py agree."""
+    from tests.helpers.tiny import BATCH, TINY
+
+    tiny = sorted(CONFIG_DIR.glob("*_tiny.yaml"))
+    assert tiny
+    for path in tiny:
+        config = load_config(path)
+        assert (config.model, config.batch_size) == (TINY, BATCH), path.name
+
+
 def test_misspelt_keys_name_the_key_and_the_closest_valid_one(tmp_path):
     cases = {
         "bach_size: 8": "unknown key 'bach_size'; did you mean 'batch_size'?",

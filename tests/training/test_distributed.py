@@ -14,7 +14,10 @@ import subprocess
 
 import numpy as np
 import pytest
-from train_runs import (
+
+from dcling_jax.training import distributed
+from dcling_jax.training.events import read_events
+from tests.helpers.train_runs import (
     REFERENCE_SAVED,
     REFERENCE_SETS,
     REFERENCE_STEPS,
@@ -28,8 +31,7 @@ from train_runs import (
     train_args,
 )
 
-from dcling_jax.training import distributed
-from dcling_jax.training.logging import read_events
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
 STEPS = REFERENCE_STEPS
 SETS = REFERENCE_SETS
@@ -93,7 +95,7 @@ def test_two_processes_agree_with_one(tiny_data, tmp_path, monkeypatch):
     port = _free_port()
     # Without the compilation cache: process 0 would find the single-process programs there and process 1
     # (device 1) would not, and the first collective could time out while process 1 still compiles.
-    env = {k: v for k, v in child_env().items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env = {k: v for k, v in child_env().items() if k != "JAX_COMPILATION_CACHE_DIR"} | {"DCLING_COMPILATION_CACHE": "off"}
     children = [
         subprocess.Popen(
             command(

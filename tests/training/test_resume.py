@@ -15,7 +15,9 @@ import time
 
 import numpy as np
 import pytest
-from train_runs import (
+
+from dcling_jax.training import distributed
+from tests.helpers.train_runs import (
     REFERENCE_SETS,
     REFERENCE_STEPS,
     ROOT,
@@ -28,7 +30,7 @@ from train_runs import (
     train_args,
 )
 
-from dcling_jax.training import distributed
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
 STEPS = REFERENCE_STEPS
 SETS = REFERENCE_SETS

@@ -16,41 +16,15 @@ from flax import traverse_util
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.methods import get_method
-from dcling_jax.models.config import NomadConfig
 from dcling_jax.training.loss import LossConfig
 from dcling_jax.training.optim import adamw
 from dcling_jax.training.state import TrainState
 from dcling_jax.training.steps import make_steps
+from tests.helpers.tiny import TINY, random_batch, random_params
 
-TINY = NomadConfig(
-    encoding_size=64,
-    width_mult=0.25,
-    depth_mult=0.25,
-    mha_num_attention_layers=1,
-    down_dims=(16, 32, 64),
-    diffusion_step_embed_dim=32,
-    image_size=(32, 32),
-)
-BATCH = 4
 METHOD = get_method("nomad_ft")
 
-
-def random_params(seed: int) -> dict:
-    return METHOD.random_params(TINY, seed)
-
-
-def random_batch(seed: int) -> dict:
-    rng = np.random.default_rng(seed)
-    w, h = TINY.image_size
-    t = TINY.num_obs_frames
-    return {
-        "obs_frames": rng.integers(0, 256, (BATCH, t, h, w, 3), dtype=np.uint8),
-        "goal_image": rng.integers(0, 256, (BATCH, h, w, 3), dtype=np.uint8),
-        "obs_depth": rng.uniform(0, 1, (BATCH, t, h, w)).astype(np.float32),
-        "actions": np.cumsum(rng.uniform(0, 1, (BATCH, TINY.len_traj_pred, 2)), axis=1).astype(np.float32),
-        "distance": rng.integers(0, 20, (BATCH,), dtype=np.int32),
-        "action_mask": np.ones((BATCH,), np.float32),
-    }
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +32,7 @@ def setup():
     tx = adamw(1e-3, weight_decay=0.0)
     steps = make_steps(METHOD, TINY, tx, ddpm_schedule(TINY.num_diffusion_iters), NOMAD_ACTION_STATS,
                        LossConfig(goal_mask_prob=0.0))
-    frozen, trainable = METHOD.split(random_params(seed=0))
+    frozen, trainable = METHOD.split(random_params(METHOD.name, seed=0))
     return steps, tx, frozen, trainable, random_batch(seed=1)
 
 

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from train_runs import (
+
+from dcling_jax.methods import get_method
+from dcling_jax.models.store import load_model
+from dcling_jax.training.events import read_events
+from tests.helpers.train_runs import (
     QUIET,
     checkpoint_steps,
     flatten,
@@ -14,18 +18,18 @@ from train_runs import (
     train_args,
 )
 
-from dcling_jax.methods import get_method
-from dcling_jax.models.store import load_model
-from dcling_jax.training.logging import read_events
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
 
 METHODS = ("nomad_ft", "nomad_ef", "dcling", "dcling_rgb")
 TWO_STEPS = ("max_steps=2", *QUIET)
 LR = 1e-3  # the tiny configs' lr
 
 
-# Each case compiles its method's train step (about 100 s on 2 cores). The default run keeps NoMaD (from scratch,
-# as in pre-training, and with --init) and D-CLING with --init; the other cases run under -m slow.
-DEFAULT_CASES = {("nomad_ft", False), ("nomad_ft", True), ("dcling", True)}
+# Each case compiles its method's train step, or traces it again (30-70 s on 2 cores). The default run keeps NoMaD
+# from scratch (as in pre-training) and D-CLING with --init; the other cases run under -m slow. nomad_ft with --init
+# is covered in the default run by the nomad_ft-scratch case (its train step and run), the dcling-init case (the
+# --init path) and tests/test_methods.py::test_nomad_ft_init_starts_from_the_given_nomad_and_trains_all_of_it.
+DEFAULT_CASES = {("nomad_ft", False), ("dcling", True)}
 CASES = [
     pytest.param(method, with_init, id=f"{method}-{'init' if with_init else 'scratch'}",
                  marks=() if (method, with_init) in DEFAULT_CASES else pytest.mark.slow)

@@ -1,24 +1,19 @@
-"""The `dcling` command.
+"""The `dcling` command: the top layer of the package, which imports everything and which nothing imports.
 
-Each part of the package contributes its own sub-commands through an `add_commands(subparsers)`
-function in its `commands.py`; heavy imports happen inside the command handlers, so `dcling --help`
-is fast and works without the optional extras.
+One module per command group (`convert` and `export-torch`, `export`, `data`, `train`, `eval`, `sim`), each with
+an `add_commands(subparsers)` function. Heavy imports happen inside the command handlers, so `dcling --help` is
+fast, imports no jax and works without the optional extras. The handlers that compile turn on the persistent
+compilation cache first (`dcling_jax.compilation_cache`).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-COMMAND_MODULES = (
-    "convert.commands",
-    "dcling_jax.navigation.commands",
-    "dcling_jax.data.commands",
-    "dcling_jax.training.commands",
-    "dcling_jax.evaluation.commands",
-    "dcling_jax.sim.commands",
-)
+from dcling_jax.cli import convert, data, evaluate, export, sim, train
+
+COMMAND_MODULES = (convert, export, data, train, evaluate, sim)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,8 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="dcling", description="NoMaD and D-CLING in JAX: convert, train, evaluate, navigate."
     )
     subparsers = parser.add_subparsers(dest="command", required=True)
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).add_commands(subparsers)
+    for module in COMMAND_MODULES:
+        module.add_commands(subparsers)
     return parser
 
 
@@ -51,7 +46,3 @@ def parser_prog(args: argparse.Namespace) -> str:
         if getattr(args, key, None):
             words.append(getattr(args, key))
     return " ".join(words)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,4 +1,5 @@
-"""`dcling sim generate` (demonstration datasets) and `dcling sim eval` (closed-loop scenarios)."""
+"""`dcling sim generate` (demonstration datasets) and `dcling sim eval` (closed-loop scenarios of a checkpoint's
+policy); the library: `sim/`, with the policy from `navigation/`."""
 
 from __future__ import annotations
 
@@ -44,10 +45,12 @@ def _generate(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     import json
 
+    from dcling_jax import compilation_cache
     from dcling_jax.navigation.topomap import NavigatorController
     from dcling_jax.sim.episodes import evaluate_scenario
     from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ
 
+    compilation_cache.enable()
     # Waypoints come in the simulator datasets' spacing units: EXPERT_SPEED_M_S / RATE_HZ metres each.
     controller = NavigatorController.from_checkpoint(args.checkpoint, max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ)
     names = SCENARIO_CHOICES if args.scenario == "all" else (args.scenario,)

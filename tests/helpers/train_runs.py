@@ -2,7 +2,8 @@
 
 A tiny run is `experiments/configs/<method>_tiny.yaml` pointed at a synthetic dataset with `--set`. Runs go
 either in this process (`run_in_process`, through `dcling_jax.cli.main`) or in a child process (`command` +
-`child_env`), which sees the same persistent compilation cache (JAX_COMPILATION_CACHE_DIR, set by conftest).
+`child_env`), which sees the same persistent compilation cache and optimisation setting (JAX_COMPILATION_CACHE_DIR
+and JAX_DISABLE_MOST_OPTIMIZATIONS, set by tests/conftest.py).
 """
 
 from __future__ import annotations

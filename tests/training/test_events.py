@@ -1,4 +1,6 @@
-"""TensorBoard events written and read back, the progress bar and the summary line."""
+"""TensorBoard events written and read back (by `read_events`, by TensorBoard), the progress bar, the summary line."""
+
+import io
 
 import matplotlib
 
@@ -6,8 +8,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from PIL import Image  # noqa: E402
 
-from dcling_jax.training.logging import (  # noqa: E402
+from dcling_jax.training.events import (  # noqa: E402
     EventWriter,
     figure_image,
     print_summary,
@@ -45,6 +48,38 @@ def test_a_truncated_event_file_is_read_up_to_the_damage(tmp_path):
     (path,) = tmp_path.glob("events.out.tfevents.*")
     path.write_bytes(path.read_bytes()[:-10])
     assert read_events(tmp_path)["loss"] == [(s, float(s)) for s in range(4)]
+
+
+def test_a_record_failing_its_checksum_ends_the_read(tmp_path):
+    with EventWriter(tmp_path) as writer:
+        for step in range(3):
+            writer.scalars(step, {"loss": float(step)})
+    (path,) = tmp_path.glob("events.out.tfevents.*")
+    data = bytearray(path.read_bytes())
+    data[-6] ^= 0xFF  # inside the last record's payload
+    path.write_bytes(bytes(data))
+    assert read_events(tmp_path)["loss"] == [(0, 0.0), (1, 1.0)]
+
+
+def test_tensorboard_reads_the_scalars_images_and_text(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.util.tensor_util import make_ndarray
+
+    image = np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3)
+    with EventWriter(tmp_path) as writer:
+        writer.scalars(3, {"loss": 0.5, "lr": 1e-4}, prefix="train")
+        writer.image("samples", image, 3)
+        writer.text("config", "method: dcling", 0)
+    accumulator = EventAccumulator(str(tmp_path))
+    accumulator.Reload()
+    assert [(event.step, event.value) for event in accumulator.Scalars("train/loss")] == [(3, 0.5)]
+    assert accumulator.Scalars("train/lr")[0].value == pytest.approx(1e-4)
+    (stored,) = accumulator.Images("samples")
+    assert (stored.step, stored.width, stored.height) == (3, 5, 4)
+    np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(stored.encoded_image_string))), image)
+    (text,) = accumulator.Tensors("config/text_summary")
+    assert accumulator.SummaryMetadata("config/text_summary").plugin_data.plugin_name == "text"
+    assert make_ndarray(text.tensor_proto).tolist() == [b"method: dcling"]
 
 
 def test_a_disabled_writer_writes_nothing(tmp_path):

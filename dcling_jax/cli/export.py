@@ -1,4 +1,5 @@
-"""`dcling export CKPT_DIR out.bin`: a checkpoint's sampler as one self-contained `jax.export` file."""
+"""`dcling export CKPT_DIR out.bin`: a checkpoint's sampler as one self-contained `jax.export` file
+(the library: `navigation/export.py`)."""
 
 from __future__ import annotations
 
@@ -23,10 +24,12 @@ def add_commands(subparsers) -> None:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from dcling_jax import compilation_cache
     from dcling_jax.errors import check_output
     from dcling_jax.navigation.export import export_policy, is_exported_policy, save_exported
     from dcling_jax.navigation.policy import Policy
 
+    compilation_cache.enable()
     check_output(args.out, args.force, what="serialised policy", ours=is_exported_policy, file=True)
     policy = Policy.from_checkpoint(args.ckpt_dir)
     exported = export_policy(policy, args.num_goals, args.num_samples)

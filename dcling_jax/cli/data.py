@@ -1,7 +1,6 @@
-"""`dcling data ...`: check, split, add-depth, import-bag."""
+"""`dcling data ...`: check, split, add-depth, import-bag (the library: `data/`)."""
 
 from __future__ import annotations
-
 
 
 def _check(args) -> int:

@@ -1,4 +1,4 @@
-"""`dcling eval offline`: the offline benchmark (evaluation/offline.py) of one or more checkpoints."""
+"""`dcling eval offline`: the offline benchmark (`evaluation/offline.py`) of one or more checkpoints."""
 
 from __future__ import annotations
 
@@ -51,10 +51,12 @@ def _is_results_file(path: Path) -> bool:
 
 
 def run_offline(args: argparse.Namespace) -> int:
+    from dcling_jax import compilation_cache
     from dcling_jax.errors import UserError, check_output
     from dcling_jax.evaluation import offline
     from dcling_jax.navigation.policy import Policy
 
+    compilation_cache.enable()
     threshold = offline.NDTW_THRESHOLD_M if args.ndtw_threshold is None else args.ndtw_threshold
     if args.sequences < 1 or args.samples < 1 or not threshold > 0:
         raise UserError("--sequences and --samples must be >= 1 and --ndtw-threshold > 0")

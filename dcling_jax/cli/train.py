@@ -1,4 +1,5 @@
-"""`dcling train --config CONFIG.yaml [--init CKPT_OR_PTH] [--workdir DIR] [--set key=value ...]`."""
+"""`dcling train --config CONFIG.yaml [--init CKPT_OR_PTH] [--workdir DIR] [--set key=value ...]`
+(the library: `training/`; `--init` is read by `dcling_jax.weights.load_init`)."""
 
 from __future__ import annotations
 
@@ -29,31 +30,15 @@ def add_commands(subparsers) -> None:
     p.set_defaults(func=run_train)
 
 
-def load_init(path: Path, model_config) -> dict:
-    """Pre-trained NoMaD parameters from a .pth, a model checkpoint or a nomad/nomad_ft training run."""
-    if path.suffix in (".pth", ".pt"):
-        from convert.torch_nomad import load_state_dict, state_dict_to_params
-
-        params, _ = state_dict_to_params(load_state_dict(path), model_config, source=str(path))
-        return params
-    from dcling_jax.errors import UserError
-    from dcling_jax.navigation.policy import load_nomad_params
-
-    params, config = load_nomad_params(path)
-    if config != model_config:
-        raise UserError(
-            f"--init {path} holds a NoMaD with model config {config.to_dict()}, but this run's config asks for "
-            f"{model_config.to_dict()}; make the run's model keys match the checkpoint"
-        )
-    return params
-
-
 def run_train(args: argparse.Namespace) -> int:
+    from dcling_jax import compilation_cache
     from dcling_jax.training import distributed
     from dcling_jax.training.config import load_config
     from dcling_jax.training.fit import fit
+    from dcling_jax.weights import load_init
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    compilation_cache.enable()
     distributed.initialize(
         distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout)
     )

@@ -1,0 +1,63 @@
+"""The one tiny model of the tests: its config, random parameters, a random training batch, a model checkpoint.
+
+`TINY` is the architecture of the tiny training configs (`experiments/configs/*_tiny.yaml`, checked by
+tests/training/test_config.py), so the model functions, train steps and policies of every test compile for one
+set of shapes. `BATCH` is those configs' batch size. Parameters are numpy draws into the shapes of
+`jax.eval_shape(model.init)` (`Method.random_params`), which compiles nothing.
+
+Shapes: images (B, T, H, W, 3) uint8 with T = TINY.num_obs_frames and (W, H) = TINY.image_size; depth
+(B, T, H, W) in [0, 1]; actions (B, 8, 2), cumulative, in normalised units.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dcling_jax.actions import NOMAD_ACTION_STATS
+from dcling_jax.methods import get_method
+from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.store import ModelMeta, save_model
+
+TINY = NomadConfig(
+    encoding_size=32,
+    context_size=3,
+    width_mult=0.25,
+    depth_mult=0.25,
+    mha_num_attention_heads=2,
+    mha_num_attention_layers=1,
+    mha_ff_dim_factor=2,
+    down_dims=(16, 32),
+    diffusion_step_embed_dim=32,
+    len_traj_pred=8,
+    num_diffusion_iters=10,
+    image_size=(32, 32),
+)
+BATCH = 4
+
+
+def random_params(method_name: str, seed: int, config: NomadConfig = TINY) -> dict:
+    """Random parameters of `method_name`; D-CLING's zero projections random too (as after training)."""
+    return get_method(method_name).random_params(config, seed)
+
+
+def random_batch(seed: int, batch: int = BATCH, config: NomadConfig = TINY) -> dict[str, np.ndarray]:
+    """A training batch as the data loader gives it: every goal and action present."""
+    rng = np.random.default_rng(seed)
+    w, h = config.image_size
+    t = config.num_obs_frames
+    return {
+        "obs_frames": rng.integers(0, 256, (batch, t, h, w, 3), dtype=np.uint8),
+        "goal_image": rng.integers(0, 256, (batch, h, w, 3), dtype=np.uint8),
+        "obs_depth": rng.uniform(0, 1, (batch, t, h, w)).astype(np.float32),
+        "actions": np.cumsum(rng.uniform(0, 1, (batch, config.len_traj_pred, 2)), axis=1).astype(np.float32),
+        "distance": rng.integers(0, 20, (batch,), dtype=np.int32),
+        "action_mask": np.ones((batch,), np.float32),
+    }
+
+
+def write_tiny_checkpoint(path: Path, method_name: str, seed: int = 0, extra: dict | None = None) -> Path:
+    """A random model of `method_name` with the TINY config, saved as a model checkpoint at `path`."""
+    meta = ModelMeta(method_name, TINY, NOMAD_ACTION_STATS.to_dict(), extra or {})
+    return save_model(path, random_params(method_name, seed), meta)
