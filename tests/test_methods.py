@@ -1,6 +1,6 @@
 """D-CLING's zero-init equivalence and ControlNet gradients, the frozen subtree, and the methods' parameter counts.
 
-The tests' tiny model (tests/helpers/tiny.py: EfficientNet width/depth 0.25 at 32 x 32, encoding 32, U-Net
+The tests' tiny model (tests/helpers/tiny.py: EfficientNet width/depth 0.25 at 32 x 32, encoding 64, U-Net
 (16, 32), one attention layer) keeps compilation short; every function is jitted once per shape and reused across
 hypothesis draws. The NoMaD weights are random draws into the shapes of `jax.eval_shape(init)` (no compilation),
 then put in place by `Method.init(config, key, nomad_params)`. Full-size counts use `jax.eval_shape` only.

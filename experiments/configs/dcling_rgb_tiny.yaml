@@ -16,7 +16,7 @@ num_workers: 0
 lr: 1.0e-3
 warmup: false
 model:                       # a very small model, only to exercise the code
-  encoding_size: 32
+  encoding_size: 64          # distance head 64 -> 16 -> 4 -> 1
   context_size: 3
   width_mult: 0.25
   depth_mult: 0.25

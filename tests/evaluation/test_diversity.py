@@ -6,7 +6,7 @@ import pytest
 
 from dcling_jax.evaluation import diversity
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 LINE = np.stack([0.25 * np.arange(1, 9), np.zeros(8)], axis=-1)  # (8, 2) metres along x
 

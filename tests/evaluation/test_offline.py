@@ -15,7 +15,7 @@ from dcling_jax.evaluation import offline
 from dcling_jax.models.store import ModelMeta, save_model
 from tests.helpers.tiny import TINY
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 SPACING_M = 0.25  # the synthetic dataset's metres per frame
 

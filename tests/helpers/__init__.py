@@ -1,1 +1,2 @@
-"""Helpers shared by the tests: the tiny model (`tiny`) and tiny `dcling train` runs (`train_runs`)."""
+"""Helpers shared by the tests: the tiny model (`tiny`), tiny `dcling train` runs (`train_runs`) and the compile
+setting of plumbing tests (`compile_mode`)."""

@@ -21,7 +21,7 @@ from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.store import ModelMeta, save_model
 
 TINY = NomadConfig(
-    encoding_size=32,
+    encoding_size=64,  # with 32 the distance head's middle layer has 2 units, which random weights leave dead
     context_size=3,
     width_mult=0.25,
     depth_mult=0.25,

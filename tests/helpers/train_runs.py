@@ -18,6 +18,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from dcling_jax.cli import main
+from dcling_jax.training.checkpoint import CHECKSUMS_FILE
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "experiments" / "configs"
@@ -71,9 +72,12 @@ def run_in_process(args: list[str]) -> int:
 
 
 def checkpoint_steps(workdir: Path) -> list[int]:
-    """Finished checkpoint steps in a run's work directory (orbax renames a step folder when it is complete)."""
+    """Finished checkpoint steps in a run's work directory: orbax has renamed the step folder and the checkpointer
+    has written its checksums, the last file of a save."""
     folder = workdir / "checkpoints"
-    return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit()) if folder.is_dir() else []
+    if not folder.is_dir():
+        return []
+    return sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit() and (p / CHECKSUMS_FILE).is_file())
 
 
 def restore(workdir: Path, step: int) -> dict:

@@ -15,7 +15,7 @@ from dcling_jax.cli import main
 from dcling_jax.navigation.export import ExportError, is_exported_policy, load_exported
 from dcling_jax.navigation.policy import Policy
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 
 def test_exported_policy_in_a_fresh_process_matches_the_policy(tiny_nomad_checkpoint, tmp_path):

@@ -15,7 +15,7 @@ from dcling_jax.navigation.topomap import Navigator, NavigatorController
 from dcling_jax.weights import load_nomad_params
 from tests.helpers.tiny import TINY, random_params
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 # Row 0 of pred_x0 divides by sqrt(alphas_cumprod[9]) = 0.0049, which turns ~2e-6 rounding into ~2e-4.
 TOLERANCES = {"context": 1e-4, "noise_pred": 1e-4, "pred_x0_t9": 1e-3, "pred_x0": 1e-4, "trajectory": 1e-4,

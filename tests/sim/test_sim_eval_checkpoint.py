@@ -16,7 +16,7 @@ from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.store import META_FILE, ModelMeta
 from dcling_jax.sim.scenes import SCENARIOS
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 
 # -m slow: the full-size policy compiles for about 20 s on 2 cores. Covered in the default run piece by piece:

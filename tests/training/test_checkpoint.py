@@ -12,7 +12,7 @@ import pytest
 from dcling_jax.training.checkpoint import CHECKSUMS_FILE, CheckpointError, Checkpointer, checkpoint_metadata, read_metadata
 from dcling_jax.training.config import config_from_dict
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 
 def _state(seed):

@@ -30,7 +30,7 @@ from tests.helpers.train_runs import (
     train_args,
 )
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 STEPS = REFERENCE_STEPS
 SETS = REFERENCE_SETS

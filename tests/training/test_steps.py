@@ -24,7 +24,7 @@ from tests.helpers.tiny import TINY, random_batch, random_params
 
 METHOD = get_method("nomad_ft")
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from tests.helpers.train_runs import (
     train_args,
 )
 
-pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/conftest.py)
+pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 METHODS = ("nomad_ft", "nomad_ef", "dcling", "dcling_rgb")
 TWO_STEPS = ("max_steps=2", *QUIET)
