@@ -5,6 +5,8 @@
     nomad_ef    early-fusion RGB-D (NoMaD + a fresh depth EfficientNet and fusion projection); all train
     dcling      D-CLING: frozen NoMaD (`rgb`) + a trainable RGB-D copy (`depth`) joined by zero projections
     dcling_rgb  the same with a 3-channel (RGB-only) copy, the paper's RGB vs RGB-D ablation
+    dcling_zd   D-CLING whose distance head also reads the copy, through one more zero projection Z_d (the paper
+                leaves the distance head unmentioned; `dcling` keeps it NoMaD's, see models/dcling.py)
 
 Freezing is data: `rules` is an ordered list of (regex on the '/'-joined parameter path, "frozen" or
 "trainable"); the first match decides. `split` divides a parameter tree into the `frozen` and `trainable`
@@ -179,6 +181,16 @@ METHODS: dict[str, Method] = {
             nomad_prefix=("rgb",),
             copies=(("depth",),),
             description="D-CLING (RGB-D control copy)",
+            needs_pretrained=True,
+        ),
+        Method(
+            "dcling_zd",
+            lambda c: DCLING(c, in_channels=4, depth_distance=True),
+            ((r"^rgb/", FROZEN), (r".*", TRAINABLE)),
+            needs_depth=True,
+            nomad_prefix=("rgb",),
+            copies=(("depth",),),
+            description="D-CLING with a depth-conditioned distance head (c + Z_d(c'))",
             needs_pretrained=True,
         ),
         Method(

@@ -1,7 +1,7 @@
 """The one sampler: a method's parameters and inputs -> sampled waypoints and predicted distances.
 
 `navigation.Policy`, the offline benchmark (`evaluation/offline.py`) and validation during training
-(`training/evaluate.py`) all call these functions, inside their own `jax.jit`.
+(`training/validation.py`) all call these functions, inside their own `jax.jit`.
 
 Shapes (B rows; the observation may be one window shared by every row, as the Policy's one observation against
 G goals):

@@ -30,7 +30,8 @@ from dcling_jax.models.config import NomadConfig
 from dcling_jax.navigation.topomap import NavigatorController
 from dcling_jax.sim.episodes import ExpertController, build_topomap, run_episode
 from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ, generate_dataset
-from dcling_jax.sim.scenes import DOMAINS, make_scenario_scene
+from dcling_jax.sim.domains import DOMAINS
+from dcling_jax.sim.scenarios import make_scenario_scene
 
 
 def bench_generation(domain: str, trajectories: int, size: tuple[int, int], out: Path) -> dict:

@@ -10,16 +10,23 @@ the same DIR skips what is done, and an interrupted training run resumes from it
    in DIR/runs/pretrain. `--init` (a nomad.pth, a model checkpoint or a NoMaD training run whose architecture
    is the scale's) replaces this stage.
 3. finetune/<method>: nomad_ft, nomad_ef, dcling_rgb, dcling from the pre-trained NoMaD on the office train
-   split, with one protocol (the scale's four configs may differ only in method and run name), each in
+   split, with one protocol (the scale's one fine-tuning config, the method set per run), each in
    DIR/runs/<method>; the pre-training domains' test splits ride along as evaluation-only datasets.
 4. offline: the offline benchmark (`evaluation.offline`) of zero-shot NoMaD and the four fine-tuned models on the
    office test split and on each pre-training test split: table2 (the paper's Table II layout).
 5. diversity: N samples of each model for the first office test sequence: diversity.png and its numbers.
 6. figure5: predicted waypoints against the ground truth for the four fine-tuned models (the paper's Figure 5).
-7. closed_loop/<model>/<scenario>: episodes (`sim.episodes.evaluate_scenario`) with the topological-map
-   navigator: every model on basic_obstacle, dynamic_corridor and long_range (Table I), D-CLING and its RGB-only
-   ablation on single_obstacle and multi_obstacle (Table III).
-8. tables: table1 and table3 from the episode summaries.
+7. closed_loop/<localization>/<model>/<scenario>: episodes (`sim.episodes.evaluate_scenario`) with the
+   topological-map navigator, map nodes one second of driving apart. The main tables localise with ground truth
+   (the map node nearest the robot), so that they rank the waypoint policies, which is what the methods change:
+   every model on basic_obstacle, dynamic_corridor and long_range (Table I), D-CLING and its RGB-only ablation on
+   single_obstacle and multi_obstacle (Table III), zero-shot NoMaD on basic_obstacle with the pre-training camera.
+   With the scale's `learned_localization`, every model again on Table I's scenarios localising with its own
+   distance head (table1_learned). closed_loop/reference/<controller>/<scenario>: the two reference rows of every
+   table, the expert that recorded the demonstrations (upper bound) and the same expert blind to what the map
+   lacks, driving along the mapped route (lower bound).
+8. tables: table1, table1_learned and table3 from the episode summaries: success rates with 95 % Wilson
+   intervals, interventions per trial with 95 % intervals; a model no better than the lower bound is marked.
 
 Output in DIR (default experiments/results/<scale>): table{1,2,3}.md and .json, diversity.{png,md,json},
 figure5_waypoints.png, offline_predictions.npz, closed_loop/<model>/ (summaries and a top view per trial),
@@ -50,16 +57,34 @@ SCALES = ("smoke", "small", "full")
 FINETUNE_METHODS = ("nomad_ft", "nomad_ef", "dcling_rgb", "dcling")
 ZERO_SHOT = "nomad"
 MODELS = (ZERO_SHOT,) + FINETUNE_METHODS
+REFERENCES = ("expert", "route")  # the closed-loop reference rows, `dcling_jax.sim.REFERENCE_CONTROLLERS`
 TITLES = {
+    "expert": "expert (upper bound)",
+    "route": "along the mapped route (lower bound)",
     "nomad": "NoMaD (zero-shot)",
     "nomad_ft": "NoMaD-FT",
     "nomad_ef": "NoMaD-EF",
     "dcling_rgb": "D-CLING (RGB only)",
     "dcling": "D-CLING (RGB-D)",
+    "straight": "straight ahead",
 }
 TABLE1_SCENARIOS = ("basic_obstacle", "dynamic_corridor", "long_range")
 TABLE3_SCENARIOS = ("single_obstacle", "multi_obstacle")
 TABLE3_MODELS = ("dcling_rgb", "dcling")
+ZERO_SHOT_SCENARIO = "basic_obstacle_fisheye"  # basic_obstacle with the pre-training camera: zero-shot NoMaD only
+GROUND_TRUTH, LEARNED, REFERENCE = "ground_truth", "learned", "reference"
+
+
+def closed_loop_jobs(learned_localization: bool) -> list[tuple[str, str, str]]:
+    """(localization or "reference", model or reference controller, scenario) of every closed-loop stage."""
+    scenarios = TABLE1_SCENARIOS + TABLE3_SCENARIOS + (ZERO_SHOT_SCENARIO,)
+    jobs = [(REFERENCE, r, s) for r in REFERENCES for s in scenarios]
+    jobs += [(GROUND_TRUTH, m, s) for m in MODELS for s in TABLE1_SCENARIOS]
+    jobs += [(GROUND_TRUTH, m, s) for m in TABLE3_MODELS for s in TABLE3_SCENARIOS]
+    jobs += [(GROUND_TRUTH, ZERO_SHOT, ZERO_SHOT_SCENARIO)]
+    if learned_localization:
+        jobs += [(LEARNED, m, s) for m in MODELS for s in TABLE1_SCENARIOS]
+    return jobs
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -136,24 +161,11 @@ def domain_block(data_dir: Path, domain: str, train: bool) -> tuple[str, dict]:
     return name, block
 
 
-def train_config(config_file: str, overrides: list[str], run_name: str, datasets: dict, data_config: Path):
+def train_config(config_file: str, overrides: list[str], method: str, run_name: str, datasets: dict, data_config: Path):
     from dcling_jax.training.config import load_config
 
     extra = [f"run_name={run_name}", f"datasets={json.dumps(datasets)}", f"data_config={json.dumps(str(data_config))}"]
-    return load_config(CONFIGS / config_file, list(overrides) + extra)
-
-
-def check_one_protocol(configs: dict) -> None:
-    """The fine-tuning configs may differ only in method and run_name."""
-    def protocol(cfg):
-        return {k: v for k, v in cfg.to_dict().items() if k not in ("method", "run_name")}
-
-    reference_method, reference = next(iter(configs.items()))
-    for method, cfg in configs.items():
-        if protocol(cfg) != protocol(reference):
-            diff = sorted(k for k in protocol(cfg) if protocol(cfg)[k] != protocol(reference)[k])
-            raise SystemExit(f"the fine-tuning configs of {reference_method} and {method} differ in {diff}; "
-                             "one protocol means the same settings for every method")
+    return load_config(CONFIGS / config_file, list(overrides) + extra, method)
 
 
 def save_config(out: Path, name: str, cfg) -> None:
@@ -170,39 +182,63 @@ def write_table(out: Path, name: str, markdown: str, data: dict) -> None:
     (out / f"{name}.json").write_text(json.dumps(data, indent=2))
 
 
-def closed_loop_summary(out: Path, model: str, scenario: str) -> dict:
-    return json.loads((out / "closed_loop" / model / f"{scenario}_summary.json").read_text())
+def closed_loop_summary(out: Path, localization: str, model: str, scenario: str) -> dict | None:
+    """The summary of a closed-loop stage; None for a job the pipeline does not run."""
+    where = REFERENCE if model in REFERENCES else localization
+    path = out / "closed_loop" / where / model / f"{scenario}_summary.json"
+    return json.loads(path.read_text()) if path.exists() else None
 
 
-def _interventions(summary: dict) -> str:
+def _success(summary: dict | None) -> str:
+    if summary is None:
+        return "-"
+    lo, hi = summary["success_ci95"]
+    return f"{summary['success_rate']:.0%} [{lo:.0%}, {hi:.0%}]"
+
+
+def _interventions(summary: dict | None) -> str:
+    if summary is None:
+        return "-"
     mean, (lo, hi) = summary["interventions_per_trial"]["mean"], summary["interventions_per_trial"]["ci95"]
     return f"{mean:.2f}" if lo is None else f"{mean:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-def table1(out: Path, trials: int) -> None:
-    header = "| model | basic_obstacle success | dynamic_corridor success | long_range interventions / trial (95% CI) |"
-    lines = ["# Table I: closed-loop navigation", "", header, "|---|---|---|---|"]
+def closed_loop_table(out: Path, name: str, title: str, localization: str, models: tuple[str, ...],
+                      columns: tuple[tuple[str, str], ...], trials: int) -> None:
+    """A closed-loop table: the reference rows, then `models`; `columns` (scenario, "success" or
+    "interventions"). A model's cell is marked `*` when it does no better than the lower bound (the route row)."""
+    cell = {"success": _success, "interventions": _interventions}
+    header = "| model | " + " | ".join(f"{s} {'success' if k == 'success' else 'interventions / trial'}" for s, k in columns) + " |"
+    lines = [f"# {title}", "", header, "|---|" + "---|" * len(columns)]
     data = {}
-    for model in MODELS:
-        s = {scenario: closed_loop_summary(out, model, scenario) for scenario in TABLE1_SCENARIOS}
-        data[model] = s
-        lines.append(f"| {TITLES[model]} | {s['basic_obstacle']['success_rate']:.0%} | "
-                     f"{s['dynamic_corridor']['success_rate']:.0%} | {_interventions(s['long_range'])} |")
-    lines += ["", f"{trials} trial(s) per scenario and model; success = goal reached without collision or intervention."]
-    write_table(out, "table1", "\n".join(lines) + "\n", data)
+    for model in REFERENCES + models:
+        summaries = {s: closed_loop_summary(out, localization, model, s) for s in dict.fromkeys(s for s, _ in columns)}
+        data[model] = summaries
+        cells = []
+        for scenario, kind in columns:
+            summary, lower = summaries[scenario], closed_loop_summary(out, localization, "route", scenario)
+            no_better = model not in REFERENCES and summary is not None and lower is not None and (
+                summary["success_rate"] <= lower["success_rate"] if kind == "success"
+                else summary["interventions_per_trial"]["mean"] >= lower["interventions_per_trial"]["mean"])
+            cells.append(cell[kind](summary) + ("*" if no_better else ""))
+        lines.append(f"| {TITLES[model]} | " + " | ".join(cells) + " |")
+    how = ("the policy's own distance head" if localization == LEARNED
+           else "ground truth (the map node nearest the robot)")
+    lines += ["", f"{trials} trial{'s' * (trials != 1)} per scenario and model; localisation on the map with {how}; map nodes one second of "
+              "driving apart. Success = goal reached without collision or intervention, with its 95 % Wilson interval; "
+              "interventions per trial with a 95 % t interval. The reference rows need no localisation. `*`: no better "
+              "than the lower bound."]
+    write_table(out, name, "\n".join(lines) + "\n", data)
 
 
-def table3(out: Path, trials: int) -> None:
-    header = "| model | single_obstacle success | single_obstacle interventions | multi_obstacle success | multi_obstacle interventions |"
-    lines = ["# Table III: RGB vs RGB-D conditioning", "", header, "|---|---|---|---|---|"]
-    data = {}
-    for model in TABLE3_MODELS:
-        s = {scenario: closed_loop_summary(out, model, scenario) for scenario in TABLE3_SCENARIOS}
-        data[model] = s
-        lines.append(f"| {TITLES[model]} | {s['single_obstacle']['success_rate']:.0%} | {_interventions(s['single_obstacle'])} | "
-                     f"{s['multi_obstacle']['success_rate']:.0%} | {_interventions(s['multi_obstacle'])} |")
-    lines += ["", f"{trials} trial(s) per scenario and model; interventions per trial with a 95% CI."]
-    write_table(out, "table3", "\n".join(lines) + "\n", data)
+def closed_loop_tables(out: Path, trials: int, learned_localization: bool) -> None:
+    table1_columns = (("basic_obstacle", "success"), ("dynamic_corridor", "success"), ("long_range", "interventions"))
+    closed_loop_table(out, "table1", "Table I: closed-loop navigation", GROUND_TRUTH, MODELS,
+                      table1_columns + ((ZERO_SHOT_SCENARIO, "success"),), trials)
+    if learned_localization:
+        closed_loop_table(out, "table1_learned", "Table I with learned localisation", LEARNED, MODELS, table1_columns, trials)
+    closed_loop_table(out, "table3", "Table III: RGB vs RGB-D conditioning", GROUND_TRUTH, TABLE3_MODELS,
+                      tuple((s, k) for s in TABLE3_SCENARIOS for k in ("success", "interventions")), trials)
 
 
 def figure5(path: Path, predictions: dict, dataset: str, count: int) -> None:
@@ -251,7 +287,7 @@ def main(argv=None) -> int:
     compilation_cache.enable()  # shared by every output folder, so a new DIR of a scale run before compiles nothing
 
     from dcling_jax.sim.generate import generate_dataset
-    from dcling_jax.sim.scenes import PRETRAIN_DOMAINS
+    from dcling_jax.sim.domains import PRETRAIN_DOMAINS
 
     seed = int(scale["seed"])
     image_size = tuple(scale["image_size"])
@@ -260,8 +296,9 @@ def main(argv=None) -> int:
 
     names = [f"data/{d}" for d in domains] + ([] if args.init else ["pretrain"])
     names += [f"finetune/{m}" for m in FINETUNE_METHODS] + ["offline", "diversity", "figure5"]
-    closed_loop_jobs = [(m, s) for m in MODELS for s in TABLE1_SCENARIOS] + [(m, s) for m in TABLE3_MODELS for s in TABLE3_SCENARIOS]
-    names += [f"closed_loop/{m}/{s}" for m, s in closed_loop_jobs]
+    loop = scale["closed_loop"]
+    jobs = closed_loop_jobs(bool(loop.get("learned_localization", False)))
+    names += [f"closed_loop/{where}/{m}/{s}" for where, m, s in jobs]
     stages = Stages(out, names)
 
     for i, domain in enumerate(domains):
@@ -269,20 +306,18 @@ def main(argv=None) -> int:
         stages.run(f"data/{domain}", lambda d=domain, n=count, k=i: generate_dataset(d, n, seed + 1000 * k, data_dir / d, image_size))
 
     pretrain_sets = dict(domain_block(data_dir, d, train=True) for d in PRETRAIN_DOMAINS)
-    pretrain_cfg = train_config(scale["pretrain"]["config"], scale["pretrain"]["overrides"], "pretrain", pretrain_sets,
-                                data_dir / PRETRAIN_DOMAINS[0] / "data_config.yaml")
+    pretrain_cfg = train_config(scale["pretrain"]["config"], scale["pretrain"]["overrides"], "nomad_ft", "pretrain",
+                                pretrain_sets, data_dir / PRETRAIN_DOMAINS[0] / "data_config.yaml")
     model_cfg = pretrain_cfg.model
     finetune_sets = dict([domain_block(data_dir, "office", train=True)] + [domain_block(data_dir, d, train=False) for d in PRETRAIN_DOMAINS])
-    finetune_cfgs = {
-        m: train_config(scale["finetune"]["configs"][m], scale["finetune"]["overrides"], m, finetune_sets,
+    finetune_cfgs = {  # one protocol file: the methods differ in nothing else
+        m: train_config(scale["finetune"]["config"], scale["finetune"]["overrides"], m, m, finetune_sets,
                         data_dir / "office" / "data_config.yaml")
         for m in FINETUNE_METHODS
     }
-    check_one_protocol(finetune_cfgs)
-    for m, cfg in finetune_cfgs.items():
-        if cfg.method != m or cfg.model != model_cfg:
-            raise SystemExit(f"{scale['finetune']['configs'][m]}: method {cfg.method!r} and its model must be {m!r} "
-                             f"and the pre-training model {model_cfg.to_dict()}")
+    if finetune_cfgs[FINETUNE_METHODS[0]].model != model_cfg:
+        raise SystemExit(f"{scale['finetune']['config']}: the fine-tuning model must be the pre-training model "
+                         f"{model_cfg.to_dict()}")
 
     from dcling_jax.training.fit import fit
     from dcling_jax.weights import load_init
@@ -314,20 +349,23 @@ def main(argv=None) -> int:
                                           office, scale["figure5"]["sequences"]))
 
     from dcling_jax.navigation.topomap import NavigatorController
-    from dcling_jax.sim.episodes import evaluate_scenario
+    from dcling_jax.sim import REFERENCE_CONTROLLERS
+    from dcling_jax.sim.episodes import ExpertController, evaluate_scenario
     from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ
 
-    loop = scale["closed_loop"]
-    for model, scenario in closed_loop_jobs:
-        def episodes(model=model, scenario=scenario):
-            # waypoints are in the datasets' spacing units: EXPERT_SPEED_M_S / RATE_HZ metres each
-            controller = NavigatorController(policies[model], max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ, seed=seed)
-            evaluate_scenario(scenario, controller, loop["trials"], seed, out / "closed_loop" / model, image_size, loop["max_steps"])
+    for where, model, scenario in jobs:
+        def episodes(where=where, model=model, scenario=scenario):
+            if where == REFERENCE:
+                controller = ExpertController(REFERENCE_CONTROLLERS[model][0])
+            else:  # waypoints are in the datasets' spacing units: EXPERT_SPEED_M_S / RATE_HZ metres each
+                controller = NavigatorController(policies[model], max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ, seed=seed,
+                                                 localization=where)
+            evaluate_scenario(scenario, controller, loop["trials"], seed, out / "closed_loop" / where / model, image_size,
+                              loop["max_steps"])
 
-        stages.run(f"closed_loop/{model}/{scenario}", episodes)
+        stages.run(f"closed_loop/{where}/{model}/{scenario}", episodes)
 
-    table1(out, loop["trials"])
-    table3(out, loop["trials"])
+    closed_loop_tables(out, loop["trials"], bool(loop.get("learned_localization", False)))
     print(f"results in {out}: table1.md, table2.md, table3.md, diversity.png, figure5_waypoints.png", flush=True)
     return 0
 
@@ -353,7 +391,14 @@ def offline_stage(out: Path, policies: dict, specs: list, settings: dict, seed: 
     )
     results["models"] = {m: TITLES[m] for m in policies}
     titles = {s.name: ("office (fine-tuning)" if i == 0 else s.name.removeprefix("sim_")) for i, s in enumerate(specs)}
-    markdown = "# Table II: offline waypoint accuracy\n\n" + offline.format_table(results, offline.TABLE_METRICS, titles, TITLES)
+    markdown = "\n".join([
+        "# Table II: offline waypoint accuracy", "",
+        offline.format_table(results, offline.TABLE_METRICS, titles, TITLES),
+        "## The frames with an obstacle within 1.5 m ahead", "",
+        offline.format_table(results, offline.TABLE_METRICS, titles, TITLES, subset="obstacle_ahead"),
+        "## In the datasets' spacing units", "",
+        offline.format_table(results, offline.TABLE_METRICS, titles, TITLES, units="spacing"),
+    ])
     write_table(out, "table2", markdown, results)
     np.savez_compressed(out / "offline_predictions.npz",
                         **{f"{d}/{k}": v for d, arrays in predictions.items() for k, v in arrays.items()})

@@ -83,7 +83,8 @@ def nomad_params():
 # dcling_rgb under -m slow (its init and forward compile for about 55 s on 2 cores): it is the same adapter with a
 # 3-channel input embedding, so the zero projections are covered in the default run by the dcling case, and what
 # differs by test_dcling_rgb_is_dcling_with_a_three_channel_copy.
-@pytest.fixture(scope="module", params=["dcling", pytest.param("dcling_rgb", marks=pytest.mark.slow)])
+@pytest.fixture(scope="module", params=["dcling", pytest.param("dcling_rgb", marks=pytest.mark.slow),
+                                        pytest.param("dcling_zd", marks=pytest.mark.slow)])
 def dcling_at_init(request, nomad_params):
     name = request.param
     with fast_compile():  # the init program of `dcling train --init` (tests/training/test_train_cli.py)
@@ -133,9 +134,9 @@ def test_dcling_init_puts_nomad_in_both_branches_and_zeroes_every_projection(dcl
         if not key.startswith("dist_pred_net/"):
             np.testing.assert_array_equal(flat[f"depth/{key}"], value, err_msg=key)
     zero = [k for k in flat if k.startswith("zero_proj_")]
-    assert len(zero) == 2 * (len(block_widths(TINY.down_dims)) + 2)
+    assert len(zero) == 2 * (len(block_widths(TINY.down_dims)) + 1 + (name == "dcling_zd"))  # Z_l, Z_0 (, Z_d)
     assert all(not np.any(flat[k]) for k in zero), name
-    in_channels = 4 if name == "dcling" else 3
+    in_channels = 3 if name == "dcling_rgb" else 4
     np.testing.assert_array_equal(flat["rgbd_input/kernel"], np.eye(in_channels, 3))
     assert not np.any(flat["rgbd_input/bias"])
 
@@ -155,9 +156,10 @@ def recording(tx: optax.GradientTransformation) -> optax.GradientTransformation:
 
 @pytest.fixture(scope="module")
 def dcling_training(nomad_params):
-    """D-CLING from NoMaD with a constant LR 1e-3 (no warm-up: step 0 already moves the parameters); goals
-    always visible, so that the distance loss, and with it Z_d's gradient, is on in every batch."""
-    method = get_method("dcling")
+    """D-CLING with Z_d (dcling_zd: every zero projection of dcling and one more) from NoMaD with a constant LR
+    1e-3 (no warm-up: step 0 already moves the parameters); goals always visible, so that the distance loss, and
+    with it Z_d's gradient, is on in every batch."""
+    method = get_method("dcling_zd")
     with fast_compile():  # as in `dcling_at_init`
         frozen, trainable = method.split(method.init(TINY, jax.random.key(2, impl="rbg"), nomad_params))
     tx = recording(adamw(1e-3))
@@ -200,7 +202,7 @@ def test_dcling_training_keeps_frozen_bitwise_and_moves_only_through_the_zero_pr
     jax.tree.map(np.testing.assert_array_equal, jax.device_get(frozen), frozen_before)
 
     x = random_inputs(seed, [0] * BATCH, [TINY.num_diffusion_iters - 1] * BATCH, 1.0)
-    noise, dist = forward_fn("dcling")(method.merge(frozen, jax.device_get(state.trainable)), x)
+    noise, dist = forward_fn(method.name)(method.merge(frozen, jax.device_get(state.trainable)), x)
     ref_noise, ref_dist = forward_fn("nomad")(nomad_params, x)
     assert np.max(np.abs(np.asarray(noise) - np.asarray(ref_noise))) > 1e-6
     assert np.max(np.abs(np.asarray(dist) - np.asarray(ref_dist))) > 0
@@ -223,6 +225,29 @@ def test_full_size_nomad_ef_has_the_documented_parameter_count():
     assert expected == int(documented.replace(",", ""))
 
 
+def test_dcling_zd_is_dcling_with_a_distance_projection_and_dcling_keeps_nomads_distance(nomad_params):
+    """`dcling` (the paper's literal reading) has no Z_d: its distance is the frozen NoMaD head on c whatever the
+    copy's context c' and the trainable parameters hold; `dcling_zd` has D-CLING's tree plus Z_d and reads
+    c + Z_d(c')."""
+    plain, zd = (traverse_util.flatten_dict(param_shapes(name, TINY), sep="/") for name in ("dcling", "dcling_zd"))
+    assert set(zd) - set(plain) == {"zero_proj_dist/kernel", "zero_proj_dist/bias"} and set(plain) <= set(zd)
+    trained = get_method("dcling_zd").random_params(TINY, seed=5) | {"rgb": nomad_params}  # Z_d non-zero
+    rng = np.random.default_rng(0)
+    c, c_depth = (rng.standard_normal((BATCH, TINY.encoding_size)).astype(np.float32) for _ in range(2))
+
+    def distance(name, params, context):
+        return np.asarray(get_method(name).predict_distance(TINY, params, context))
+
+    reference = distance("nomad", nomad_params, c)
+    without_zd = {k: v for k, v in trained.items() if k != "zero_proj_dist"}
+    for depth_context in (c_depth, 10.0 * c_depth):
+        np.testing.assert_array_equal(distance("dcling", without_zd, {"rgb": c, "depth": depth_context}), reference)
+    z = trained["zero_proj_dist"]
+    np.testing.assert_allclose(distance("dcling_zd", trained, {"rgb": c, "depth": c_depth}),
+                               distance("nomad", nomad_params, c + c_depth @ z["kernel"] + z["bias"]), rtol=1e-5, atol=1e-5)
+    assert np.max(np.abs(distance("dcling_zd", trained, {"rgb": c, "depth": c_depth}) - reference)) > 1e-3
+
+
 def test_dcling_rgb_is_dcling_with_a_three_channel_copy():
     """The RGB-only ablation has D-CLING's tree and frozen split; only the copy's input embedding differs (3 -> 3
     instead of RGB-D 4 -> 3), and it reads no depth."""
@@ -239,16 +264,19 @@ def test_dcling_rgb_is_dcling_with_a_three_channel_copy():
 
 
 def test_full_size_dcling_trains_the_copy_and_projections_and_freezes_nomad():
-    """frozen = NoMaD; trainable = NoMaD without its distance head + rgbd_input (4 -> 3) + Z_0, Z_d (256 -> 256)
-    + one Z_l (w -> w) per U-Net block; the figures models/dcling.py's docstring states."""
+    """frozen = NoMaD; trainable = NoMaD without its distance head + rgbd_input (4 -> 3) + Z_0 (256 -> 256)
+    + one Z_l (w -> w) per U-Net block, and for dcling_zd Z_d (256 -> 256); the figures models/dcling.py's
+    docstring states."""
     config = NomadConfig()
     d = config.encoding_size
     nomad_shapes = param_shapes("nomad", config)
     nomad = n_params(nomad_shapes)
     dist_head = n_params(nomad_shapes["dist_pred_net"])
-    zero = 2 * (d * d + d) + sum(w * w + w for w in block_widths(config.down_dims))
+    zero = (d * d + d) + sum(w * w + w for w in block_widths(config.down_dims))
     frozen, trainable = get_method("dcling").split(param_shapes("dcling", config))
     assert n_params(frozen) == nomad
     assert n_params(trainable) == (nomad - dist_head) + (4 * 3 + 3) + zero
     doc = dcling.__doc__.replace("\n", " ")
-    assert f"{n_params(frozen):,} frozen" in doc and f"{n_params(trainable):,}" in doc
+    assert f"{n_params(frozen):,} frozen" in doc and f"{n_params(trainable):,}" in doc and f"{zero:,}" in doc
+    _, trainable_zd = get_method("dcling_zd").split(param_shapes("dcling_zd", config))
+    assert n_params(trainable_zd) - n_params(trainable) == d * d + d and f"{d * d + d:,} more" in doc

@@ -36,14 +36,18 @@ def test_smoke_scale_writes_every_table_and_figure_and_a_rerun_skips(tmp_path):
     table2 = json.loads((out / "table2.json").read_text())
     assert list(table2["datasets"]) == list(DATASETS)
     for dataset in DATASETS:
-        assert list(table2["datasets"][dataset]["models"]) == list(MODELS)
+        assert list(table2["datasets"][dataset]["models"]) == list(MODELS) + ["straight"]  # the baseline row last
         for values in table2["datasets"][dataset]["models"].values():
             assert all(math.isfinite(values[m]) and values[m] >= 0 for m in ("ade", "fde", "dtw"))
+    assert sum(d["subsets"]["obstacle_ahead"] for d in table2["datasets"].values()) > 0  # the simulator's flags
+    assert "obstacle within 1.5 m ahead" in (out / "table2.md").read_text()
     table1 = json.loads((out / "table1.json").read_text())
-    assert set(table1) == set(MODELS)
-    assert set(json.loads((out / "table3.json").read_text())) == {"dcling_rgb", "dcling"}
-    assert "| D-CLING (RGB-D) |" in (out / "table1.md").read_text()
-    assert (out / "closed_loop" / "dcling" / "multi_obstacle_trial00.png").is_file()
+    assert list(table1) == ["expert", "route"] + list(MODELS)
+    assert table1["nomad"]["basic_obstacle_fisheye"] is not None and table1["dcling"]["basic_obstacle_fisheye"] is None
+    assert list(json.loads((out / "table3.json").read_text())) == ["expert", "route", "dcling_rgb", "dcling"]
+    assert "| D-CLING (RGB-D) |" in (out / "table1.md").read_text() and "Wilson" in (out / "table1.md").read_text()
+    assert (out / "closed_loop" / "ground_truth" / "dcling" / "multi_obstacle_trial00.png").is_file()
+    assert (out / "closed_loop" / "reference" / "route" / "basic_obstacle_summary.json").is_file()
 
     stages = first.count(" ...\n")
     assert stages == len(json.loads((out / "timings.json").read_text()))

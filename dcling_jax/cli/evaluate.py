@@ -27,6 +27,8 @@ def add_commands(subparsers) -> None:
     off.add_argument("--samples", type=int, default=1, help="samples per sequence; >1 adds min-over-samples metrics")
     off.add_argument("--seed", type=int, default=0)
     off.add_argument("--ndtw-threshold", type=float, default=None, help="nDTW threshold d_th in metres (default 0.5)")
+    off.add_argument("--units", choices=("metres", "spacing"), default="metres",
+                     help="lengths in the printed tables: metres, or the datasets' spacing units (the JSON is in metres)")
     off.set_defaults(func=run_offline)
 
 
@@ -42,12 +44,12 @@ def _row_names(paths: list[Path]) -> list[str]:
 
 
 def _is_results_file(path: Path) -> bool:
-    """A file `write_results` could have written: JSON mapping row names to per-dataset mappings."""
+    """A file `write_results` could have written: JSON with a `protocol` and a `datasets` mapping."""
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError):
         return False
-    return isinstance(data, dict) and all(isinstance(v, dict) for v in data.values())
+    return isinstance(data, dict) and isinstance(data.get("protocol"), dict) and isinstance(data.get("datasets"), dict)
 
 
 def run_offline(args: argparse.Namespace) -> int:
@@ -66,7 +68,9 @@ def run_offline(args: argparse.Namespace) -> int:
     policies = {name: Policy.from_checkpoint(path) for name, path in zip(_row_names(args.checkpoint), args.checkpoint)}
     results, _ = offline.run_benchmark(policies, specs, args.sequences, args.seed, args.samples, threshold)
     metrics = offline.TABLE_METRICS + ("ndtw",) + (("min_ade", "min_fde", "min_dtw") if args.samples > 1 else ())
-    print(offline.format_table(results, metrics))
+    print(offline.format_table(results, metrics, units=args.units))
+    for subset in sorted({k for d in results["datasets"].values() for k, n in d["subsets"].items() if n}):
+        print(offline.format_table(results, metrics, units=args.units, subset=subset))
     if args.out:
         print(f"wrote {offline.write_results(results, args.out)}")
     return 0

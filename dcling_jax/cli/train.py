@@ -1,4 +1,4 @@
-"""`dcling train --config CONFIG.yaml [--init CKPT_OR_PTH] [--workdir DIR] [--set key=value ...]`
+"""`dcling train --config CONFIG.yaml [--method M] [--init CKPT_OR_PTH] [--workdir DIR] [--set key=value ...]`
 (the library: `training/`; `--init` is read by `dcling_jax.weights.load_init`)."""
 
 from __future__ import annotations
@@ -17,9 +17,10 @@ def add_commands(subparsers) -> None:
         "--process-id, the DCLING_COORDINATOR / DCLING_NUM_PROCESSES / DCLING_PROCESS_ID variables, or a "
         "SLURM allocation with several tasks.",
     )
-    p.add_argument("--config", required=True, type=Path, help="experiments/configs/<method>.yaml or your own")
+    p.add_argument("--config", required=True, type=Path, help="experiments/configs/<protocol>.yaml or your own")
+    p.add_argument("--method", help="the method to train (the README's Methods); replaces the config's `method:`")
     p.add_argument("--init", type=Path, help="pre-trained NoMaD: nomad.pth, a model checkpoint, or a nomad/nomad_ft run")
-    p.add_argument("--workdir", type=Path, help="run directory (default runs/<run_name or config name>)")
+    p.add_argument("--workdir", type=Path, help="run directory (default runs/<run_name>, or runs/<config name>_<method>)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, dotted for nested keys (repeatable)")
     p.add_argument("--coordinator", help="HOST:PORT of process 0, for multi-host runs")
@@ -42,8 +43,8 @@ def run_train(args: argparse.Namespace) -> int:
     distributed.initialize(
         distributed.ClusterArgs(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout)
     )
-    config = load_config(args.config, args.overrides)
-    workdir = args.workdir or Path("runs") / (config.run_name or args.config.stem)
+    config = load_config(args.config, args.overrides, args.method)
+    workdir = args.workdir or Path("runs") / (config.run_name or f"{args.config.stem}_{config.method}")
     nomad_params = load_init(args.init, config.model) if args.init else None
     result = fit(config, workdir, nomad_params)
     print(f"finished at step {result.step}; checkpoints in {workdir / 'checkpoints'}")

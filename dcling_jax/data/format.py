@@ -7,6 +7,8 @@
 <data_folder>/<traj_name>/depth/0.png ...        optional: 16-bit single-channel PNG per frame, same size as the frame
 <data_folder>/<traj_name>/depth.json             beside depth/: {"source": what made it, "kind": "metric" | "relative"}
 <split_folder>/traj_names.txt                    one trajectory name per line (`make_split` writes train/ and test/)
+<data_folder>/frame_annotations.json             optional: {annotation: {traj_name: [one 0/1 per frame]}}, flags the
+                                                 benchmarks score subsets on (the simulator writes "obstacle_ahead")
 ```
 
 Depth PNG values: kind "metric" stores millimetres (0 = no reading, values beyond 65.535 m saturate); kind
@@ -35,6 +37,7 @@ TRAJ_DATA = "traj_data.pkl"
 DEPTH_DIR = "depth"
 DEPTH_META = "depth.json"
 SPLIT_FILE = "traj_names.txt"
+FRAME_ANNOTATIONS = "frame_annotations.json"
 DEPTH_KINDS = ("metric", "relative")
 MAX_DEPTH_PNG = 65535
 MAX_MEDIAN_STEP_M = 5.0  # see validate_trajectory
@@ -145,6 +148,27 @@ def write_depth_meta(traj_dir: str | Path, source: str, kind: str) -> None:
     if not source:
         raise ValueError("depth_source must name what produced the depth (e.g. 'mujoco', a model name)")
     (Path(traj_dir) / DEPTH_META).write_text(json.dumps({"source": source, "kind": kind}, indent=1) + "\n")
+
+
+def write_frame_annotations(data_folder: str | Path, annotations: dict[str, dict[str, np.ndarray]]) -> None:
+    """Write {annotation: {traj_name: bool (N,) per frame}} as the dataset's frame_annotations.json."""
+    data = {key: {name: [int(bool(v)) for v in flags] for name, flags in per_traj.items()} for key, per_traj in annotations.items()}
+    (Path(data_folder) / FRAME_ANNOTATIONS).write_text(json.dumps(data, separators=(",", ":")) + "\n")
+
+
+def read_frame_annotations(data_folder: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """The dataset's frame_annotations.json as {annotation: {traj_name: bool (N,)}}; {} when it has none."""
+    path = Path(data_folder) / FRAME_ANNOTATIONS
+    if not path.exists():
+        return {}
+    try:
+        raw = json.loads(path.read_text())
+        return {
+            str(key): {str(name): np.asarray(flags, dtype=np.int64).astype(bool) for name, flags in per_traj.items()}
+            for key, per_traj in raw.items()
+        }
+    except (ValueError, TypeError, AttributeError) as err:
+        raise DatasetError(path, f"must be JSON {{annotation: {{trajectory: [0 or 1 per frame]}}}} ({err})") from None
 
 
 def read_depth_png(path: str | Path) -> np.ndarray:

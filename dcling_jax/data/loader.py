@@ -15,8 +15,9 @@ Pipeline (grain's dataset API, everything indexed, so it is deterministic and re
 
 Batches are dicts of numpy arrays (B = batch_size per process): obs_frames uint8 (B, context_size+1, H, W, 3),
 goal_image uint8 (B, H, W, 3), actions float32 (B, len_traj_pred, 2), distance int32 (B,), action_mask float32
-(B,), goal_pos float32 (B, 2), dataset_index int32 (B,) (position of the dataset in `specs`), and with depth
-obs_depth float32 (B, context_size+1, H, W) in [0, 1].
+(B,), goal_pos float32 (B, 2), dataset_index int32 (B,) (position of the dataset in `specs`), sample_row int32
+(B,) (the sample's row in that dataset's `SplitIndex`: which trajectory and frame), and with depth obs_depth
+float32 (B, context_size+1, H, W) in [0, 1].
 
 Checkpointing with orbax (the iterator is saved per process as JSON):
     it = iter(loader)

@@ -154,6 +154,7 @@ def make_sample(index: SplitIndex, row: int, rng: np.random.Generator, config: S
         "action_mask": np.float32(action_mask),
         "goal_pos": goal_pos,
         "dataset_index": np.int32(dataset_index),
+        "sample_row": np.int32(row),
     }
     if config.with_depth:
         sample["obs_depth"] = np.stack([load_depth(traj, i, config) for i in context])

@@ -12,7 +12,14 @@ Protocol (the same for every model, so that rows of one table are comparable):
 3. Metrics (`metrics.py`): waypoints converted from spacing units to metres (x metric_waypoint_spacing x
    waypoint_spacing of the dataset), the origin not part of the path; ADE, FDE, DTW / |R| and nDTW with the
    threshold `ndtw_threshold_m` (default 0.5 m, a bit more than three waypoint spacings of the simulator),
-   each averaged over the sequences.
+   each averaged over the sequences; a table can show ADE, FDE and DTW in the dataset's spacing units instead
+   (metres / metres_per_unit: the unit the public code and, by its figures, the paper report in).
+4. Subsets. A dataset whose frame_annotations.json flags frames (`data.format`; the simulator flags
+   "obstacle_ahead": an obstacle within 1.5 m ahead) is also scored on the sequences whose current frame is flagged
+   (`subsets` of the results).
+5. Reference rows. Besides the models, BASELINES (a prediction from the sequences alone) are scored the same way:
+   "straight", eight waypoints straight ahead one spacing unit apart (full speed), the trivial baseline a learned
+   model has to beat. The bound above is 0 (the labels).
 
 Shapes: obs_frames uint8 (N, T, H, W, 3), goal_image uint8 (N, H, W, 3), obs_depth float32 (N, T, H, W) in
 [0, 1] (metres / max_depth_m), labels and predictions (N, [S,] 8, 2). Policies are `navigation.Policy` objects
@@ -25,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import jax
@@ -35,7 +42,7 @@ from tqdm import tqdm
 
 from dcling_jax import sampler
 from dcling_jax.data.config import DatasetSpec
-from dcling_jax.data.format import DatasetError
+from dcling_jax.data.format import DatasetError, read_frame_annotations
 from dcling_jax.data.loader import make_loader
 from dcling_jax.evaluation.metrics import best_of_samples_metrics, trajectory_metrics
 
@@ -59,9 +66,21 @@ class Sequences:
     obs_depth: np.ndarray | None
     labels: np.ndarray
     metres_per_unit: float
+    frames: tuple[tuple[str, int], ...] = ()  # (trajectory name, current frame) of each sequence
+    annotations: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # name -> bool (N,)
 
     def __len__(self) -> int:
         return len(self.labels)
+
+
+def straight_line(sequences: Sequences) -> np.ndarray:
+    """(N, 1, 8, 2) spacing units: waypoints 1, 2, ... straight ahead, whatever the observation."""
+    n, steps = sequences.labels.shape[:2]
+    ahead = np.stack([np.arange(1, steps + 1, dtype=np.float32), np.zeros(steps, np.float32)], axis=-1)
+    return np.broadcast_to(ahead, (n, 1, steps, 2)).copy()
+
+
+BASELINES = {"straight": straight_line}
 
 
 def draw_sequences(
@@ -85,7 +104,7 @@ def draw_sequences(
         max_action_distance=ACTION_RANGE[1], with_depth=with_depth, max_depth_m=max_depth_m,
         shuffle=True, num_epochs=1, drop_remainder=False,
     )
-    keys = ("obs_frames", "goal_image", "actions") + (("obs_depth",) if with_depth else ())
+    keys = ("obs_frames", "goal_image", "actions", "sample_row") + (("obs_depth",) if with_depth else ())
     kept: dict[str, list] = {k: [] for k in keys}
     count = 0
     for batch in loader:
@@ -100,6 +119,13 @@ def draw_sequences(
     if count < num_sequences:
         log.warning("dataset %s: only %d positive test sequences (asked for %d)", spec.name, count, num_sequences)
     arrays = {k: np.concatenate(v) for k, v in kept.items()}
+    index = loader.indexes[0]
+    frames = tuple((index.trajectories[k].name, int(t)) for k, t, _ in index.samples[arrays["sample_row"]])
+    annotations = {
+        key: np.array([flags[name][t] for name, t in frames], bool)
+        for key, flags in read_frame_annotations(spec.data_folder).items()
+        if all(name in flags and t < len(flags[name]) for name, t in frames)
+    }
     return Sequences(
         dataset=spec.name,
         obs_frames=arrays["obs_frames"],
@@ -107,6 +133,8 @@ def draw_sequences(
         obs_depth=arrays.get("obs_depth"),
         labels=arrays["actions"],
         metres_per_unit=spec.metric_waypoint_spacing * spec.waypoint_spacing,
+        frames=frames,
+        annotations=annotations,
     )
 
 
@@ -155,13 +183,24 @@ def evaluate_sequences(policy, sequences: Sequences, key: jax.Array, num_samples
                        ndtw_threshold_m: float = NDTW_THRESHOLD_M, batch_size: int = DEFAULT_BATCH_SIZE) -> dict:
     """Mean metrics of `policy` on `sequences` (metres) and the predictions.
 
-    -> {"metrics": `score`'s dict, "num_sequences": N, "predictions_m": float32 (N, S, 8, 2),
-        "labels_m": float32 (N, 8, 2)}."""
+    -> {"metrics": `score`'s dict, "subsets": {annotation: `score`'s dict}, "num_sequences": N,
+        "predictions_m": float32 (N, S, 8, 2), "labels_m": float32 (N, 8, 2)}."""
     predictions = predict_waypoints(policy, sequences.obs_frames, sequences.goal_image, sequences.obs_depth,
                                     key, num_samples, batch_size)
+    return scored(predictions, sequences, ndtw_threshold_m)
+
+
+def scored(predictions: np.ndarray, sequences: Sequences, ndtw_threshold_m: float = NDTW_THRESHOLD_M) -> dict:
+    """`evaluate_sequences`' result for predictions (N, S, 8, 2) in spacing units, with `subsets`: {annotation:
+    `score`'s dict on the flagged sequences} for each annotation that flags any."""
     unit = np.float32(sequences.metres_per_unit)
+    subsets = {
+        name: score(predictions[flags], sequences.labels[flags], sequences.metres_per_unit, ndtw_threshold_m)
+        for name, flags in sequences.annotations.items() if flags.any()
+    }
     return {
         "metrics": score(predictions, sequences.labels, sequences.metres_per_unit, ndtw_threshold_m),
+        "subsets": subsets,
         "num_sequences": len(sequences),
         "predictions_m": predictions * unit,
         "labels_m": sequences.labels * unit,
@@ -177,11 +216,14 @@ def run_benchmark(
     ndtw_threshold_m: float = NDTW_THRESHOLD_M,
     batch_size: int = DEFAULT_BATCH_SIZE,
     progress: bool = True,
+    baselines: Mapping[str, Callable[[Sequences], np.ndarray]] = BASELINES,
 ) -> tuple[dict, dict]:
-    """Every policy on every dataset's test sequences.
+    """Every policy and every baseline on every dataset's test sequences (the policies' rows first).
 
-    -> (results, predictions): results is JSON-safe: {"protocol": {...}, "datasets": {dataset: {"num_sequences": N,
-    "models": {model: {metric: value}}}}}; predictions is {dataset: {"labels_m": (N, 8, 2), model: (N, S, 8, 2)}}."""
+    -> (results, predictions): results is JSON-safe: {"protocol": {...}, "baselines": [names], "datasets": {dataset:
+    {"num_sequences": N, "metres_per_unit": u, "subsets": {annotation: count}, "models": {model: {metric: value,
+    "subsets": {annotation: {metric: value}}}}}}}; predictions is {dataset: {"labels_m": (N, 8, 2), model:
+    (N, S, 8, 2) metres}}."""
     key = jax.random.key(seed)
     results = {
         "protocol": {
@@ -189,15 +231,22 @@ def run_benchmark(
             "ndtw_threshold_m": ndtw_threshold_m, "dtw": "DTW / number of reference points",
             "origin_in_path": False, "goal": "visible", "prediction": "first sample",
         },
+        "baselines": list(baselines),
         "datasets": {},
     }
     predictions: dict[str, dict] = {}
-    jobs = [(spec, name) for spec in specs for name in policies]
     with_depth = any(p.needs_depth for p in policies.values())
-    bar = tqdm(total=len(jobs), desc="offline benchmark", unit="run", disable=not progress)
+    bar = tqdm(total=len(specs) * len(policies), desc="offline benchmark", unit="run", disable=not progress)
     for spec in specs:
         drawn: dict[tuple, Sequences] = {}
         entry = results["datasets"][spec.name] = {"models": {}}
+
+        def record(name: str, out: dict, sequences: Sequences) -> None:
+            entry["models"][name] = out["metrics"] | {"subsets": out["subsets"]}
+            entry.update(num_sequences=out["num_sequences"], metres_per_unit=sequences.metres_per_unit,
+                         subsets={k: int(v.sum()) for k, v in sequences.annotations.items()})
+            predictions.setdefault(spec.name, {"labels_m": out["labels_m"]})[name] = out["predictions_m"]
+
         for name, policy in policies.items():
             cfg = policy.config
             draw_key = (cfg.context_size, cfg.len_traj_pred, tuple(cfg.image_size), with_depth, policy.max_depth_m)
@@ -207,36 +256,63 @@ def run_benchmark(
                     image_size=tuple(cfg.image_size), with_depth=with_depth, max_depth_m=policy.max_depth_m,
                 )
             sequences = drawn[draw_key]
-            out = evaluate_sequences(policy, sequences, key, num_samples, ndtw_threshold_m, batch_size)
-            entry["models"][name] = out["metrics"]
-            entry["num_sequences"] = out["num_sequences"]
-            predictions.setdefault(spec.name, {"labels_m": out["labels_m"]})[name] = out["predictions_m"]
+            record(name, evaluate_sequences(policy, sequences, key, num_samples, ndtw_threshold_m, batch_size), sequences)
             bar.set_postfix(dataset=spec.name, model=name)
             bar.update(1)
+        sequences = next(iter(drawn.values()), None)  # the labels do not depend on how the images were drawn
+        for name, predict in baselines.items() if sequences is not None else ():
+            record(name, scored(predict(sequences), sequences, ndtw_threshold_m), sequences)
     bar.close()
     return results, predictions
 
 
+LENGTH_METRICS = ("ade", "fde", "dtw", "min_ade", "min_fde", "min_dtw")  # in metres; the others have no unit
+
+
 def format_table(results: dict, metrics: Sequence[str] = TABLE_METRICS, dataset_titles: Mapping[str, str] | None = None,
-                 model_titles: Mapping[str, str] | None = None) -> str:
-    """A Markdown table of `run_benchmark` results: one row per model, `metrics` per dataset (Table II's layout)."""
-    datasets = list(results["datasets"])
+                 model_titles: Mapping[str, str] | None = None, units: str = "metres", subset: str | None = None) -> str:
+    """A Markdown table of `run_benchmark` results: one row per model, `metrics` per dataset (Table II's layout).
+
+    `units`: "metres" or "spacing" (lengths divided by the dataset's metres_per_unit). `subset`: an annotation
+    (e.g. "obstacle_ahead"): only the flagged sequences, and only the datasets that flag any. A baseline's row says
+    so; a model that does not beat the straight-line baseline on a metric has that cell marked with `*`."""
+    if units not in ("metres", "spacing"):
+        raise ValueError(f"units must be 'metres' or 'spacing', got {units!r}")
+    datasets = [d for d in results["datasets"] if subset is None or results["datasets"][d].get("subsets", {}).get(subset)]
     models = list(dict.fromkeys(m for d in datasets for m in results["datasets"][d]["models"]))
+    baselines = set(results.get("baselines", ()))
     dataset_titles, model_titles = dataset_titles or {}, model_titles or {}
+
+    def values(d: str, model: str) -> dict:
+        row = results["datasets"][d]["models"].get(model, {})
+        row = row.get("subsets", {}).get(subset, {}) if subset else row
+        scale = results["datasets"][d]["metres_per_unit"] if units == "spacing" else 1.0
+        return {m: v / scale if m in LENGTH_METRICS else v for m, v in row.items() if m != "subsets"}
+
+    def worse(m: str, value: float, reference: float | None) -> bool:
+        return reference is not None and (value <= reference if m in ("ndtw", "max_ndtw") else value >= reference)
+
     header = ["model"] + [f"{dataset_titles.get(d, d)} {m.upper()}" for d in datasets for m in metrics]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for model in models:
-        cells = [model_titles.get(model, model)]
+        title = model_titles.get(model, model) + (" (baseline)" if model in baselines else "")
+        cells = [title]
         for d in datasets:
-            values = results["datasets"][d]["models"].get(model, {})
-            cells += [f"{values[m]:.3f}" if m in values else "-" for m in metrics]
+            row, straight = values(d, model), values(d, "straight") if "straight" in baselines else {}
+            for m in metrics:
+                mark = "*" if model not in baselines and worse(m, row.get(m, 0.0), straight.get(m)) else ""
+                cells.append(f"{row[m]:.3f}{mark}" if m in row else "-")
         lines.append("| " + " | ".join(cells) + " |")
     protocol = results["protocol"]
-    counts = ", ".join(f"{dataset_titles.get(d, d)} {results['datasets'][d]['num_sequences']}" for d in datasets)
+    count = (lambda d: results["datasets"][d]["subsets"][subset]) if subset else (lambda d: results["datasets"][d]["num_sequences"])
+    counts = ", ".join(f"{dataset_titles.get(d, d)} {count(d)}" for d in datasets)
+    unit_text = "Metres" if units == "metres" else "Spacing units (metres / the dataset's metric_waypoint_spacing)"
+    which = f"sequences whose current frame is flagged {subset!r}" if subset else "sequences"
     lines.append("")
     lines.append(
-        f"Metres; DTW / |R|; {protocol['prediction']} of the sampler, goal visible; sequences per dataset: {counts} "
+        f"{unit_text}; DTW / |R|; {protocol['prediction']} of the sampler, goal visible; {which} per dataset: {counts} "
         f"(seed {protocol['seed']}); lower is better (nDTW: higher is better, d_th {protocol['ndtw_threshold_m']} m)."
+        + (" `*`: no better than the straight-line baseline." if "straight" in baselines else "")
     )
     return "\n".join(lines) + "\n"
 

@@ -43,3 +43,20 @@ class NomadConfig:
             raise ValueError(f"unknown model config keys {unknown}; valid keys are {sorted(fields)}")
         tuples = {k: tuple(v) for k, v in values.items() if k in ("down_dims", "image_size")}
         return cls(**{**values, **tuples})
+
+
+MODEL_PRESETS = {
+    "nomad": NomadConfig(),  # the public model
+    # reduced encoders and transformer for CPU experiments (`--scale small`)
+    "small": NomadConfig(
+        encoding_size=128, width_mult=0.5, depth_mult=0.5, mha_num_attention_layers=2, down_dims=(32, 64, 128),
+        diffusion_step_embed_dim=128, image_size=(64, 64),
+    ),
+    # a very small model that exercises the code (the smoke scale and the tests); with encoding_size 32 the
+    # distance head's middle layer would have 2 units, which random weights leave dead
+    "tiny": NomadConfig(
+        encoding_size=64, width_mult=0.25, depth_mult=0.25, mha_num_attention_heads=2, mha_num_attention_layers=1,
+        mha_ff_dim_factor=2, down_dims=(16, 32), diffusion_step_embed_dim=32, image_size=(32, 32),
+    ),
+}
+"""Named architectures: a config's `model: small` means MODEL_PRESETS["small"] (keys given beside it override)."""

@@ -7,17 +7,20 @@ and zero on depth. With c = E_rgb(o, g) and c' = E_depth(o~, g):
 - the depth U-Net gets the same noisy actions and step as the RGB U-Net and the condition c + Z_0(c');
 - after every residual block l of the RGB U-Net (down, mid and up paths) the stream continues with
   y'_l = y_l + Z_l(u_l), u_l the depth U-Net's output of block l;
-- the frozen distance head reads c + Z_d(c').
+- the distance head is the frozen NoMaD's. The paper puts zero projections only before the U-Net and after each
+  U-Net block and never mentions the distance head, so by default (`depth_distance=False`, the paper's literal
+  reading) the head reads c alone and D-CLING's temporal distance stays the pre-trained NoMaD's. With
+  `depth_distance=True` (method `dcling_zd`) it reads c + Z_d(c'), so that depth can also correct the distance.
 Every Z (`zero_proj_*`) has zero weight and bias, so at initialisation the output is NoMaD's for every input.
 
 The frozen `rgb` branch always runs in inference mode (no dropout or drop-connect); only the depth copy
 trains with them. Inputs as NoMaD (`models/nomad.py`) plus obs_depth (B, T, H, W) in [0, 1] (metres over the
 configured maximum range, 0 = no reading). The context is a dict {"rgb": c, "depth": c'}.
 
-At full size (B0 encoders, encoding_size 256) `rgb` holds 15,697,915 frozen parameters and the rest 16,157,865
+At full size (B0 encoders, encoding_size 256) `rgb` holds 15,697,915 frozen parameters and the rest 16,092,073
 trainable ones: the depth copy 15,680,410 (NoMaD without the distance head, which the copy never runs),
-`rgbd_input` 15 (12 for the RGB-only copy) and the zero projections 477,440 (Z_0 and Z_d 65,792 each, the
-twelve Z_l 345,856).
+`rgbd_input` 15 (12 for the RGB-only copy) and the zero projections 411,648 (Z_0 65,792, the twelve Z_l
+345,856); `depth_distance` adds Z_d, 65,792 more.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ def _zero_proj(name: str, features: int) -> nn.Dense:
 class DCLING(nn.Module):
     config: NomadConfig = NomadConfig()
     in_channels: int = 4
+    depth_distance: bool = False
 
     def setup(self):
         c = self.config
@@ -53,7 +57,8 @@ class DCLING(nn.Module):
         self.zero_proj_blocks = [
             _zero_proj(f"zero_proj_block_{i}", w) for i, w in enumerate(block_widths(c.down_dims))
         ]
-        self.zero_proj_dist = _zero_proj("zero_proj_dist", c.encoding_size)
+        if self.depth_distance:
+            self.zero_proj_dist = _zero_proj("zero_proj_dist", c.encoding_size)
 
     def _depth_frames(self, obs_frames: jax.Array, obs_depth: jax.Array | None) -> jax.Array:
         if self.in_channels == 4:
@@ -74,6 +79,8 @@ class DCLING(nn.Module):
         return self.rgb.predict_noise(noisy_actions, timestep, context["rgb"], block_residuals=residuals)
 
     def predict_distance(self, context: dict) -> jax.Array:
+        if not self.depth_distance:
+            return self.rgb.predict_distance(context["rgb"])
         return self.rgb.predict_distance(context["rgb"] + self.zero_proj_dist(context["depth"]))
 
     def __call__(self, obs_frames, goal_image, goal_mask, noisy_actions, timestep, obs_depth=None, train: bool = False):

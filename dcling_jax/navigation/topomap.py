@@ -13,6 +13,12 @@ closest to, using the policy's predicted temporal distances (in frames):
    `waypoint_index`, scaled from spacing units to metres by max_v / frame_rate;
 5. `reached_goal = (closest == goal_node)`.
 
+With `localization="ground_truth"` (for a benchmark that ranks waypoint policies rather than distance heads) the
+window's distances in steps 2-3 are not the policy's but the true ones: each node's recorded position
+(`node_positions`, (N, 2) metres) from the robot's (`step(..., position=)`), in frames of max_v / frame_rate metres,
+so that the same close_threshold applies. The policy's distances are still computed and reported
+(`NavStep.predicted_distances`).
+
 With `fixed_window` (the default) the goal batch is padded to 2 * radius + 2 images by repeating the window's
 last node, and the padded distances are dropped: the policy then always sees the same shapes and compiles once,
 instead of stalling to compile each new window size (near the start and the end of a route).
@@ -36,6 +42,7 @@ import jax
 import numpy as np
 
 from dcling_jax.actions import deployment_metres_per_unit
+from dcling_jax.navigation import LOCALIZATIONS
 
 
 def goal_window(closest: int, radius: int, goal_node: int) -> tuple[int, int]:
@@ -61,8 +68,9 @@ class NavStep:
 
     waypoint: (2,) metres, robot frame, the executed waypoint. waypoints: (num_samples, 8, 2) spacing units, every
     trajectory sampled for the subgoal. closest_node, subgoal_node: topomap indices; window_start: topomap index of
-    distances[0]; distances: (G,) predicted frames to each window node. In an exploration step the topomap fields
-    are None and distances is empty.
+    distances[0]; distances: (G,) frames to each window node, those localised on (the policy's prediction, or
+    the ground truth); predicted_distances: (G,) the policy's. In an exploration step the topomap fields are None
+    and the distances empty.
     """
 
     waypoint: np.ndarray
@@ -71,6 +79,7 @@ class NavStep:
     subgoal_node: int | None
     window_start: int | None
     distances: np.ndarray
+    predicted_distances: np.ndarray
     reached_goal: bool
 
 
@@ -90,6 +99,8 @@ class Navigator:
         goal_node: int = -1,
         seed: int = 0,
         fixed_window: bool = True,
+        localization: str = "learned",
+        node_positions: np.ndarray | None = None,
     ):
         topomap_images = np.asarray(topomap_images)
         if topomap_images.ndim != 4 or topomap_images.shape[-1] != 3 or topomap_images.dtype != np.uint8:
@@ -97,6 +108,13 @@ class Navigator:
                 f"topomap_images must be uint8 (N, H, W, 3), got {topomap_images.dtype} {topomap_images.shape}"
             )
         num_nodes = len(topomap_images)
+        if localization not in LOCALIZATIONS:
+            raise ValueError(f"localization must be one of {LOCALIZATIONS}, got {localization!r}")
+        if localization == "ground_truth":
+            node_positions = np.asarray(node_positions, np.float64) if node_positions is not None else None
+            if node_positions is None or node_positions.shape != (num_nodes, 2):
+                got = None if node_positions is None else node_positions.shape
+                raise ValueError(f"ground-truth localisation needs node_positions ({num_nodes}, 2) in metres, got {got}")
         if not -1 <= goal_node < num_nodes:
             raise ValueError(f"goal_node must be -1 (last node) or in [0, {num_nodes}), got {goal_node}")
         self.policy = policy
@@ -109,6 +127,8 @@ class Navigator:
         self.goal_node = num_nodes - 1 if goal_node == -1 else goal_node
         self.closest_node = 0
         self.fixed_window = fixed_window
+        self.localization = localization
+        self.node_positions = node_positions
         self._key = jax.random.key(seed)
 
     def _next_key(self) -> jax.Array:
@@ -118,9 +138,12 @@ class Navigator:
     def _executed(self, waypoints: np.ndarray) -> np.ndarray:
         return waypoints[0, self.waypoint_index] * np.float32(self.metres_per_unit)
 
-    def step(self, obs_frames: np.ndarray, obs_depth: np.ndarray | None = None) -> NavStep:
+    def step(self, obs_frames: np.ndarray, obs_depth: np.ndarray | None = None, position: np.ndarray | None = None) -> NavStep:
         """One goal-directed tick. obs_frames uint8 (T, H, W, 3), oldest first; obs_depth float32 (T, H, W) in
-        [0, 1] (depth / max_depth_m) for policies that read depth, else None."""
+        [0, 1] (depth / max_depth_m) for policies that read depth, else None; position (2,) metres, the robot's
+        true position, for ground-truth localisation."""
+        if self.localization == "ground_truth" and position is None:
+            raise ValueError("a navigator with ground-truth localisation needs the robot's position in step()")
         start, end = goal_window(self.closest_node, self.radius, self.goal_node)
         goal_images = self.topomap_images[start : end + 1]
         num_goals = len(goal_images)
@@ -128,7 +151,11 @@ class Navigator:
             pad = 2 * self.radius + 2 - num_goals
             goal_images = np.concatenate([goal_images, np.repeat(goal_images[-1:], pad, axis=0)])
         context, distances = self.policy.encode_goals(obs_frames=obs_frames, obs_depth=obs_depth, goal_images=goal_images)
-        distances = np.asarray(distances, np.float32).reshape(-1)[:num_goals]
+        predicted = np.asarray(distances, np.float32).reshape(-1)[:num_goals]
+        distances = predicted
+        if self.localization == "ground_truth":
+            metres = np.linalg.norm(self.node_positions[start : end + 1] - np.asarray(position, np.float64)[:2], axis=1)
+            distances = (metres / self.metres_per_unit).astype(np.float32)
         self.closest_node = localize(distances, start)
         sg_idx = choose_subgoal(distances, self.close_threshold)
         subgoal_context = jax.tree.map(lambda leaf: leaf[sg_idx : sg_idx + 1], context)
@@ -140,6 +167,7 @@ class Navigator:
             subgoal_node=start + sg_idx,
             window_start=start,
             distances=distances,
+            predicted_distances=predicted,
             reached_goal=self.closest_node == self.goal_node,
         )
 
@@ -162,6 +190,7 @@ class Navigator:
             subgoal_node=None,
             window_start=None,
             distances=np.zeros(0, np.float32),
+            predicted_distances=np.zeros(0, np.float32),
             reached_goal=False,
         )
 
@@ -172,7 +201,8 @@ class NavigatorController:
     `reset(topomap)` takes the route's frames (each with `.rgb` uint8 (H, W, 3), `.depth_m` float32 (H, W) metres,
     `.pose`); `act(history)` takes every frame seen so far, oldest first, and returns the waypoint (2,) in metres.
     Until `context_frames` frames have been seen it returns (0, 0) (stand still), as the reference waits for a full
-    observation queue. Depth is given to the policy as depth_m / policy.max_depth_m clipped to [0, 1].
+    observation queue. Depth is given to the policy as depth_m / policy.max_depth_m clipped to [0, 1]. With
+    `localization="ground_truth"` the nodes' positions are their frames' poses and the robot's the last frame's.
     `last_info` holds the last tick's navigation state.
     """
 
@@ -194,7 +224,8 @@ class NavigatorController:
         if not topomap:
             raise ValueError("reset needs a topomap of at least one frame")
         images = np.stack([np.asarray(frame.rgb, np.uint8) for frame in topomap])
-        self.navigator = Navigator(self.policy, images, **self.navigator_kwargs)
+        positions = np.stack([np.asarray(frame.pose, np.float64)[:2] for frame in topomap])
+        self.navigator = Navigator(self.policy, images, node_positions=positions, **self.navigator_kwargs)
         self.last_info = {}
 
     def _depth(self, frames: list) -> np.ndarray | None:
@@ -211,11 +242,12 @@ class NavigatorController:
             return np.zeros(2, np.float32)
         frames = history[-self.context_frames :]
         obs = np.stack([np.asarray(frame.rgb, np.uint8) for frame in frames])
-        step = self.navigator.step(obs, self._depth(frames))
+        step = self.navigator.step(obs, self._depth(frames), position=np.asarray(frames[-1].pose)[:2])
         self.last_info = {
             "closest_node": step.closest_node,
             "subgoal_node": step.subgoal_node,
             "distances": step.distances,
+            "predicted_distances": step.predicted_distances,
             "waypoints": step.waypoints,
             "reached_goal": step.reached_goal,
         }

@@ -2,7 +2,9 @@
 
 Map: the expert drives the route once in the scene as the map knows it (no unmapped obstacles, no people),
 and a frame is kept every `node_spacing_m` metres of path plus the last one (the goal), as the public
-create_topomap keeps images at a fixed interval.
+create_topomap keeps images at a fixed interval. The default, NODE_SPACING_M, is one second of the expert's
+driving (0.45 m), as the public topomap keeps one image per second; at 1.0 m the navigator's close threshold (3
+frames = 0.45 m) is shorter than a node gap and the goal is declared about a metre early.
 
 Episode: the controller gets `reset(topomap)` and then, every 1 / RATE_HZ seconds, `act(history)` with the last
 4 frames (oldest first; the first frame repeated until 4 exist) and returns a waypoint (2,) in metres in the
@@ -16,6 +18,16 @@ negative clearance (overlap) is a collision. The episode ends when the robot com
 the goal, when the controller declares the goal, at the time limit (3 x the expert's time on the mapped route
 + 30 s, or `max_steps`), or after MAX_INTERVENTIONS. Success = within GOAL_RADIUS_M of the goal at the end,
 with no collision and no intervention.
+
+Reference controllers, for the two reference rows of a closed-loop table: `ExpertController("demonstrator")`,
+the expert that recorded the demonstrations (the map, the people, unmapped objects discovered within 2.5 m: the
+upper bound a policy that imitates it can reach), `ExpertController("map")`, the same expert blind to what the
+map lacks (it drives along the mapped route: the lower bound, what a policy that ignores its camera gets),
+and `ExpertController("scene")`, an expert that plans on the whole scene from the start (the two rows are named in
+`dcling_jax.sim.REFERENCE_CONTROLLERS`). `StraightController` drives straight ahead.
+
+Summary statistics over trials: success rate with its 95 % Wilson score interval (`wilson_ci95`), interventions
+per trial with a Student-t 95 % interval (`mean_ci95`).
 """
 
 from __future__ import annotations
@@ -29,20 +41,27 @@ import numpy as np
 from tqdm import tqdm
 
 from dcling_jax.sim.expert import Expert, Planner
-from dcling_jax.sim.generate import RATE_HZ, SUBSTEPS, drive_expert
+from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ, SUBSTEPS, drive_expert
 from dcling_jax.sim.robot import Frame, World, follow_waypoint, integrate
-from dcling_jax.sim.scenes import SCENARIOS, Scene, make_scenario_scene
+from dcling_jax.sim.scenarios import SCENARIOS, make_scenario_scene
+from dcling_jax.sim.scenes import Scene
 
 CONTEXT_FRAMES = 4
 SAFETY_CLEARANCE_M = 0.08
 GOAL_RADIUS_M = 1.0
 MAX_INTERVENTIONS = 10
+NODE_SPACING_M = EXPERT_SPEED_M_S * 1.0  # one second of driving
+EXPERT_KNOWLEDGE = ("demonstrator", "map", "scene")
 
 
 class ExpertController:
-    """The privileged expert as a controller: `bind_world` gives it the episode's world before `reset`."""
+    """The expert as a controller (ground-truth pose, no camera), knowing `knows` of the world (EXPERT_KNOWLEDGE,
+    see the module's docstring). `bind_world` gives it the episode's world before `reset`."""
 
-    def __init__(self):
+    def __init__(self, knows: str = "demonstrator"):
+        if knows not in EXPERT_KNOWLEDGE:
+            raise ValueError(f"knows must be one of {EXPERT_KNOWLEDGE}, got {knows!r}")
+        self.knows = knows
         self.expert: Expert | None = None
         self.world: World | None = None
         self.last_info: dict = {}
@@ -50,7 +69,15 @@ class ExpertController:
     def bind_world(self, world: World) -> None:
         scene = world.scene
         self.world = world
-        self.expert = Expert(Planner(scene, scene.goal), scene.people)
+        if self.knows == "scene":
+            self.expert = Expert(Planner(scene, scene.goal), scene.people)
+            return
+        mapped = scene.mapped()
+        unmapped = [o for o in scene.boxes + scene.cylinders if not o.in_map]
+        if self.knows == "demonstrator":
+            self.expert = Expert(Planner(mapped, scene.goal), scene.people, unmapped)
+        else:
+            self.expert = Expert(Planner(mapped, scene.goal))
 
     def reset(self, topomap: list[Frame]) -> None:
         self.last_info = {}
@@ -95,7 +122,7 @@ class Trial:
     infos: list = field(default_factory=list)
 
 
-def build_topomap(scene: Scene, node_spacing_m: float = 1.0) -> tuple[list[Frame], np.ndarray, float]:
+def build_topomap(scene: Scene, node_spacing_m: float = NODE_SPACING_M) -> tuple[list[Frame], np.ndarray, float]:
     """(topomap frames, the mapped route's poses (N, 3), the expert's time on it in seconds)."""
     mapped = scene.mapped()
     world = World(mapped)
@@ -207,6 +234,17 @@ def mean_ci95(values) -> tuple[float, float | None, float | None]:
     return mean, mean - half, mean + half
 
 
+def wilson_ci95(successes: int, trials: int) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a success rate (successes of trials); (0, 1) for no trials."""
+    if trials == 0:
+        return 0.0, 1.0
+    z = 1.959963984540054
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z / (1 + z * z / trials) * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def plot_trial(path: Path, scene: Scene, route: np.ndarray, topomap: list[Frame], trial: Trial, title: str) -> None:
     """Top view: walls and furniture (mapped grey, unmapped red), people's paths, route, map nodes, trajectory."""
     import matplotlib
@@ -274,12 +312,14 @@ def evaluate_scenario(
         )
         results.append(trial)
     interventions = mean_ci95([r.interventions for r in results])
+    successes = sum(r.success for r in results)
     summary = {
         "scenario": scenario_name,
         "trials": trials,
         "seed": seed,
         "image_size": list(image_size),
-        "success_rate": float(np.mean([r.success for r in results])),
+        "success_rate": successes / trials,
+        "success_ci95": list(wilson_ci95(successes, trials)),
         "reached_goal_rate": float(np.mean([r.reached_goal for r in results])),
         "interventions_per_trial": {"mean": interventions[0], "ci95": [interventions[1], interventions[2]]},
         "collisions_per_trial": float(np.mean([r.collisions for r in results])),

@@ -19,16 +19,8 @@ from dataclasses import dataclass
 import mujoco  # the package's __init__ has chosen the GL backend by now
 import numpy as np
 
-from dcling_jax.sim.scenes import (
-    CLEARANCE_RANGE_M,
-    DEPTH_FAR_M,
-    ROBOT_GEOM_GROUP,
-    FISHEYE_MAX_THETA_DEG,
-    CameraSpec,
-    Scene,
-    render_resolution,
-    to_mjcf,
-)
+from dcling_jax.sim.mjcf import FISHEYE_MAX_THETA_DEG, render_resolution, to_mjcf
+from dcling_jax.sim.scenes import CLEARANCE_RANGE_M, DEPTH_FAR_M, ROBOT_GEOM_GROUP, CameraSpec, Scene
 
 MAX_V = 0.45
 MAX_W = 1.0

@@ -131,9 +131,11 @@ class Checkpointer:
         in place to the checkpoint's. Newer checkpoints that fail while an older one restores are damaged and
         set aside (unless `set_aside` is off: a reader that only loads weights moves nothing). If every checkpoint
         fails, nothing is moved and CheckpointError is raised: that is more likely a `state` that does not match
-        what was saved (another config or model) than damage to all of them.
+        what was saved (another config or model) than damage to all of them; unless every one is an unfinished save
+        (`UnfinishedSave`: the run stopped while writing its first checkpoint), which is set aside like damage
+        and gives None, so that the run starts afresh.
         """
-        damaged = []
+        damaged, unfinished = [], 0
         for step in sorted(self._manager.all_steps(), reverse=True):
             try:
                 verify_checksums(self.directory / str(step))
@@ -142,11 +144,16 @@ class Checkpointer:
                 reason = _short_reason(err)
                 log.warning("checkpoint %s/%d cannot be restored (%s); trying an older one", self.directory, step, reason)
                 damaged.append((step, reason))
+                unfinished += isinstance(err, UnfinishedSave)
                 continue
             if set_aside:
                 self._set_aside(damaged)
             frozen_restored = restored.frozen if "frozen" in restored else {}
             return Restored(step, restored.state, frozen_restored, dict(restored.metadata), damaged)
+        if damaged and unfinished == len(damaged):  # the run stopped while saving its first checkpoint
+            if set_aside:
+                self._set_aside(damaged)
+            return None
         if damaged:
             failures = "; ".join(f"step {step}: {reason}" for step, reason in damaged)
             raise CheckpointError(
@@ -236,6 +243,10 @@ class ChecksumMismatch(Exception):
     """The files of a checkpoint are not the files that were saved."""
 
 
+class UnfinishedSave(ChecksumMismatch):
+    """A step of the current format without its manifest: the run stopped while saving it."""
+
+
 def verify_checksums(step_dir: str | Path) -> None:
     """Raise ChecksumMismatch naming the first files that differ from `<step_dir>/checksums.json`. A step of
     format 1 (its metadata says so, and it has no manifest) is accepted with a warning."""
@@ -245,7 +256,7 @@ def verify_checksums(step_dir: str | Path) -> None:
         if _format_version(step_dir) < 2:
             log.warning("checkpoint %s predates checksum manifests; restoring it unverified", step_dir)
             return
-        raise ChecksumMismatch(f"no {CHECKSUMS_FILE}: the save did not finish")
+        raise UnfinishedSave(f"no {CHECKSUMS_FILE}: the save did not finish")
     try:
         want = json.loads(manifest.read_text())["sha256"]
     except (ValueError, KeyError, TypeError) as err:

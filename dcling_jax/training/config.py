@@ -4,7 +4,9 @@ A config file is one mapping. Its keys are the fields of `TrainConfig` below, pl
 `dcling_jax.models.config.NomadConfig` (encoding_size, context_size, down_dims, len_traj_pred, image_size,
 num_diffusion_iters, ...), which may be given at the top level as in nomad.yaml or under a nested `model:`
 mapping; both end up in `TrainConfig.model` (giving one key in both places with different values is an
-error). Every value is checked against its field's type; an unknown or misspelt key anywhere is an error that
+error). `model:` may instead name a preset (`MODEL_PRESETS`: nomad, small, tiny), whose keys the top-level ones
+then change. The method may be left to the command line (`load_config(..., method=)`, `dcling train --method`):
+one file describes a protocol at one scale, for every method. Every value is checked against its field's type; an unknown or misspelt key anywhere is an error that
 names the key and the closest valid one. PyYAML reads `1e-4` (no dot) as a string; float fields accept it.
 
 Units and conventions:
@@ -43,9 +45,9 @@ import yaml
 from dcling_jax.actions import ActionStats
 from dcling_jax.data.config import DatasetSpec, dataset_specs, load_data_config
 from dcling_jax.errors import UserError
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.methods import METHODS
+from dcling_jax.models.config import MODEL_PRESETS, NomadConfig
 
-METHODS = ("nomad", "nomad_ft", "nomad_ef", "dcling", "dcling_rgb")
 OPTIMIZERS = ("adamw",)
 SCHEDULERS = ("cosine",)
 
@@ -155,7 +157,7 @@ class TrainConfig:
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
 
     def __post_init__(self):
-        _check_choice("method", self.method, METHODS)
+        _check_choice("method", self.method, tuple(METHODS))
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
         _check_choice("scheduler", self.scheduler, SCHEDULERS)
         if not self.datasets:
@@ -220,7 +222,7 @@ class TrainConfig:
         return self.eval_freq * steps_per_epoch
 
     def dataset_specs(self) -> list[DatasetSpec]:
-        """The datasets as the data room's `DatasetSpec`s, in config order (metric spacing from `data_config`)."""
+        """The datasets as `dcling_jax.data.config.DatasetSpec`s, in config order (metric spacing from `data_config`)."""
         blocks = {
             name: {k: v for k, v in dataclasses.asdict(d).items() if v is not None} for name, d in self.datasets.items()
         }
@@ -235,8 +237,9 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
-def load_config(path: str | Path, overrides: Sequence[str] = ()) -> TrainConfig:
-    """Read a YAML config. Each override is `dotted.key=value`, the value read as YAML (`max_steps=2`)."""
+def load_config(path: str | Path, overrides: Sequence[str] = (), method: str | None = None) -> TrainConfig:
+    """Read a YAML config. Each override is `dotted.key=value`, the value read as YAML (`max_steps=2`). `method`
+    (the command line's `--method`) sets the method, which one protocol file per scale leaves open."""
     path = Path(path)
     try:
         raw = yaml.safe_load(path.read_text())
@@ -248,6 +251,10 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> TrainConfig:
         raw = _route_model_keys(_expect_mapping(raw, ""))
         for override in overrides:
             _apply_override(raw, override)
+        if method is not None:
+            raw["method"] = method
+        if "method" not in raw:
+            raise ConfigError(f"the config names no method; pass one (--method), one of {list(METHODS)}")
         return _build(TrainConfig, raw, "")
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
@@ -273,13 +280,22 @@ MODEL_KEYS = tuple(k for k in _field_names(NomadConfig) if k not in _field_names
 
 
 def _route_model_keys(raw: Mapping) -> dict:
-    """Move nomad.yaml's top-level architecture keys into the `model` mapping."""
+    """Move nomad.yaml's top-level architecture keys into the `model` mapping; a preset name (`model: small`)
+    becomes that preset's keys, which top-level keys may then change."""
     raw = dict(raw)
-    model = dict(_expect_mapping(raw.pop("model", {}) or {}, "model"))
+    model = raw.pop("model", {}) or {}
+    preset = isinstance(model, str)
+    if preset:
+        if model not in MODEL_PRESETS:
+            close = difflib.get_close_matches(model, list(MODEL_PRESETS), n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise ConfigError(f"model: '{model}' is not a preset ({list(MODEL_PRESETS)}) or a mapping{hint}")
+        model = MODEL_PRESETS[model].to_dict()
+    model = dict(_expect_mapping(model, "model"))
     for key in MODEL_KEYS:
         if key in raw:
             value = raw.pop(key)
-            if key in model and model[key] != value:
+            if not preset and key in model and model[key] != value:
                 raise ConfigError(
                     f"'{key}' is given at the top level ({value!r}) and under model: ({model[key]!r}); keep one"
                 )

@@ -29,7 +29,7 @@ from dcling_jax.methods import get_method
 from dcling_jax.training.checkpoint import Checkpointer, saved_steps
 from dcling_jax.training.config import TrainConfig
 from dcling_jax.training.distributed import DataParallel, wait_for_all_processes
-from dcling_jax.training.evaluate import (
+from dcling_jax.training.validation import (
     evaluate,
     make_eval_batch,
     make_sampler,
@@ -234,4 +234,4 @@ def _evaluate(writer, eval_batch, state, frozen, method, test_sets, step, config
             print_summary(step, {f"{spec.name}/{k}": v for k, v in results.items() if k in SUMMARY_KEYS}, step // max(steps_per_epoch, 1))
 
 
-SUMMARY_KEYS = ("gc_diffusion_loss", "gc_dist_loss", "gc_ade_m", "gc_fde_m", "uc_ade_m")
+SUMMARY_KEYS = ("gc_diffusion_loss", "gc_dist_loss", "gc_dist_constant_loss", "gc_ade_m", "gc_fde_m", "uc_ade_m")

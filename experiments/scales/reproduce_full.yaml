@@ -1,5 +1,5 @@
-# experiments/reproduce.py --scale full: the paper's model and fine-tuning settings (nomad_pretrain.yaml and the
-# full-size method configs: batch 256, 30 fine-tuning epochs), 200 trajectories per domain at 160x120, 100
+# experiments/reproduce.py --scale full: the paper's model and fine-tuning settings (pretrain.yaml and
+# finetune.yaml: batch 256, 30 fine-tuning epochs), 200 trajectories per domain at 160x120, 100
 # offline sequences per dataset, 10 trials per closed-loop scenario. An accelerator job; with
 # `--init nomad.pth` (the public checkpoint) the pre-training stage is skipped.
 # Cost: hours on one GPU; days on a CPU.
@@ -9,14 +9,10 @@ trajectories:
   pretrain: 200
   office: 200
 pretrain:
-  config: nomad_pretrain.yaml
+  config: pretrain.yaml
   overrides: []
 finetune:
-  configs:
-    nomad_ft: nomad_ft.yaml
-    nomad_ef: nomad_ef.yaml
-    dcling_rgb: dcling_rgb.yaml
-    dcling: dcling.yaml
+  config: finetune.yaml
   overrides: []
 offline:
   sequences: 100
@@ -30,3 +26,4 @@ figure5:
 closed_loop:
   trials: 10
   max_steps: null
+  learned_localization: true

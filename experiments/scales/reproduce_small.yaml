@@ -1,27 +1,24 @@
 # experiments/reproduce.py --scale small: enough data and steps for the methods to learn, on a 2-core CPU.
-# The *_small.yaml model (EfficientNet-B0 at width 0.5 and depth 0.5, 64x64 inputs, a 2-layer transformer of
+# The small model preset (EfficientNet-B0 at width 0.5 and depth 0.5, 64x64 inputs, a 2-layer transformer of
 # width 128), 40 trajectories per pre-training domain and 60 in the office at 96x72, pre-training for 1500 steps
-# and each fine-tuning for 600 steps at batch 32, the paper's 100 offline sequences per dataset, 3 trials per
-# closed-loop scenario. The learning rates are raised for the short runs (pre-training 5e-4 instead of 1e-4,
-# fine-tuning 2.5e-4 instead of the paper's 2.5e-5, the same for all four methods): at the paper's rates 600 steps
-# move the fine-tuned weights by at most about 0.015 each, too little for any method to learn the office.
-# Cost: 1 h 49 min measured on a 2-core CPU with other jobs part of the time (about 1 h 15 min alone): 0.6-1 s
-#       per training step, D-CLING about 1.2x that; results and discussion in experiments/RESULTS.md.
+# and each fine-tuning for 600 steps at batch 32, the paper's 100 offline sequences per dataset, 10 trials per
+# closed-loop scenario and model. The learning rates are raised for the short runs (pre-training 5e-4 instead of
+# 1e-4, fine-tuning 2.5e-4 instead of the paper's 2.5e-5, the same for all four methods): at the paper's rates 600
+# steps move the fine-tuned weights by at most about 0.015 each, too little for any method to learn the office.
+# Cost: 1 h 49 min measured on the benchmark before issue 13 (3 trials per scenario, demonstrations without late
+#       obstacles); on this one the longer trajectories and 10 trials add to the data and closed-loop stages (not
+#       yet measured). Results and discussion in experiments/RESULTS.md.
 seed: 0
 image_size: [96, 72]
 trajectories:
   pretrain: 40
   office: 60
 pretrain:
-  config: nomad_pretrain_small.yaml
+  config: pretrain_small.yaml
   overrides: [max_steps=1500, lr=5.0e-4, num_workers=0, eval_every_steps=500, eval_max_batches=4, image_log_freq=500,
               checkpoint.save_every_steps=250]
 finetune:
-  configs:
-    nomad_ft: nomad_ft_small.yaml
-    nomad_ef: nomad_ef_small.yaml
-    dcling_rgb: dcling_rgb_small.yaml
-    dcling: dcling_small.yaml
+  config: finetune_small.yaml
   overrides: [max_steps=600, lr=2.5e-4, num_workers=0, eval_every_steps=200, eval_max_batches=4, image_log_freq=200,
               checkpoint.save_every_steps=200]
 offline:
@@ -34,5 +31,6 @@ diversity:
 figure5:
   sequences: 4
 closed_loop:
-  trials: 3
+  trials: 10                  # per scenario and model: success rates with 95 % Wilson intervals
   max_steps: null             # the scenario's own time limit
+  learned_localization: true  # also Table I with each model's distance head localising (table1_learned)

@@ -1,5 +1,5 @@
 # experiments/reproduce.py --scale smoke: the whole pipeline end to end, as fast as it goes, to show it works.
-# The tiny model (the *_tiny.yaml configs), three trajectories per domain at 64x48, 6 optimiser steps per run,
+# The tiny model (finetune_tiny.yaml), three trajectories per domain at 64x48, 6 optimiser steps per run,
 # 20 offline sequences per dataset, one short trial per closed-loop scenario. Its numbers mean nothing.
 # Cost: a few minutes on a 2-core CPU, mostly tracing and compiling the five training runs (see the report's
 #       timings.json); a rerun with the same --out skips every finished stage.
@@ -12,15 +12,11 @@ trajectories:                 # demonstrations generated per domain (80% train, 
   pretrain: 3
   office: 3
 pretrain:
-  config: nomad_ft_tiny.yaml  # method nomad_ft from a random initialisation = NoMaD pre-training
+  config: finetune_tiny.yaml  # with method nomad_ft from a random initialisation = NoMaD pre-training
   overrides: [max_steps=6, print_log_freq=3, image_log_freq=0, eval_freq=0, eval_every_steps=0,
               checkpoint.save_every_steps=1000]
-finetune:                     # one protocol: the four configs must agree on everything but method and run_name
-  configs:
-    nomad_ft: nomad_ft_tiny.yaml
-    nomad_ef: nomad_ef_tiny.yaml
-    dcling_rgb: dcling_rgb_tiny.yaml
-    dcling: dcling_tiny.yaml
+finetune:                     # one protocol for every method
+  config: finetune_tiny.yaml
   overrides: [max_steps=6, print_log_freq=3, image_log_freq=0, eval_freq=0, eval_every_steps=0,
               checkpoint.save_every_steps=1000]
 offline:
@@ -34,4 +30,5 @@ figure5:
   sequences: 3                # office test sequences shown
 closed_loop:
   trials: 1
-  max_steps: 6                # policy steps per trial
+  max_steps: 6                # policy steps per trial (the references too: their rows mean nothing here)
+  learned_localization: false # the second Table I (the distance head localises): small and full only

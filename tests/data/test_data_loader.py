@@ -42,6 +42,7 @@ def test_batch_shapes_and_epoch_size(specs):
         "obs_frames": ((8, 4, 96, 96, 3), "uint8"), "goal_image": ((8, 96, 96, 3), "uint8"),
         "obs_depth": ((8, 4, 96, 96), "float32"), "actions": ((8, 8, 2), "float32"), "distance": ((8,), "int32"),
         "action_mask": ((8,), "float32"), "goal_pos": ((8, 2), "float32"), "dataset_index": ((8,), "int32"),
+        "sample_row": ((8,), "int32"),
     }
 
 

@@ -109,3 +109,62 @@ def test_cli_names_a_config_without_test_splits(tmp_path, capsys):
     rc = cli_main(["eval", "offline", "--checkpoint", str(tmp_path), "--data", str(data)])
     assert rc == 2
     assert "no dataset has a `test` split" in capsys.readouterr().err
+
+
+def _straight_sequences(n, annotations=None):
+    labels = np.broadcast_to(np.stack([np.arange(1.0, 9.0), np.zeros(8)], axis=-1), (n, 8, 2)).astype(np.float32)
+    empty = np.zeros((n, 1, 1, 1, 3), np.uint8)
+    return offline.Sequences("d", empty, empty[:, 0], None, labels.copy(), 0.15, annotations=annotations or {})
+
+
+def test_straight_line_baseline_and_annotated_subsets_are_scored():
+    flags = np.array([True, False, True, False])
+    seqs = _straight_sequences(4, {"obstacle_ahead": flags})
+    seqs.labels[flags, :, 1] = 2.0  # the flagged sequences swerve 2 units (0.3 m) to the left
+    out = offline.scored(offline.straight_line(seqs), seqs)
+    assert out["metrics"]["ade"] == pytest.approx(0.15, abs=1e-6)  # half the sequences 0.3 m off
+    assert out["subsets"]["obstacle_ahead"]["ade"] == pytest.approx(0.3, abs=1e-6)
+    assert set(out["subsets"]) == {"obstacle_ahead"}
+    assert offline.scored(offline.straight_line(seqs), _straight_sequences(4, {"none": ~np.ones(4, bool)}))["subsets"] == {}
+
+
+def test_sequences_carry_their_frames_and_the_datasets_annotations(dataset):
+    from dcling_jax.data.format import read_split, read_traj_data, write_frame_annotations
+
+    names = read_split(dataset.test_split)
+    lengths = {name: len(read_traj_data(f"{dataset.data_folder}/{name}")[0]) for name in names}
+    args = {"context_size": 3, "len_traj_pred": 8, "image_size": (32, 32)}
+    try:
+        write_frame_annotations(dataset.data_folder, {"even": {n: np.arange(k) % 2 == 0 for n, k in lengths.items()},
+                                                      "partial": {names[0]: np.ones(lengths[names[0]], bool)}})
+        seqs = offline.draw_sequences(dataset, 12, seed=3, **args)
+    finally:
+        (offline.Path(dataset.data_folder) / "frame_annotations.json").unlink()
+    assert len(seqs.frames) == 12 and all(name in lengths for name, _ in seqs.frames)
+    np.testing.assert_array_equal(seqs.annotations["even"], [t % 2 == 0 for _, t in seqs.frames])
+    assert "partial" not in seqs.annotations or len(names) == 1  # flags missing for a trajectory: not a subset
+    np.testing.assert_array_equal(offline.draw_sequences(dataset, 12, seed=3, **args).labels, seqs.labels)
+
+
+def test_table_in_spacing_units_marks_models_no_better_than_straight():
+    row = {"ade": 0.3, "fde": 0.6, "dtw": 0.15, "ndtw": 0.5, "subsets": {"obstacle_ahead": {"ade": 0.15, "fde": 0.3, "dtw": 0.1, "ndtw": 0.7}}}
+    straight = {"ade": 0.45, "fde": 0.3, "dtw": 0.2, "ndtw": 0.4, "subsets": {"obstacle_ahead": {"ade": 0.6, "fde": 0.9, "dtw": 0.3, "ndtw": 0.2}}}
+    results = {"protocol": {"prediction": "first sample", "seed": 0, "ndtw_threshold_m": 0.5}, "baselines": ["straight"],
+               "datasets": {"d": {"num_sequences": 10, "metres_per_unit": 0.15, "subsets": {"obstacle_ahead": 4},
+                                  "models": {"m": row, "straight": straight}}}}
+    table = offline.format_table(results, ("ade", "fde", "ndtw"), units="spacing")
+    assert "| m | 2.000 | 4.000* | 0.500 |" in table  # FDE 0.6 m = 4 units, worse than straight's 0.3 m
+    assert "| straight (baseline) | 3.000 | 2.000 | 0.400 |" in table
+    subset = offline.format_table(results, ("ade",), subset="obstacle_ahead")
+    assert "| m | 0.150 |" in subset and "'obstacle_ahead' per dataset: d 4" in subset
+    with pytest.raises(ValueError, match="units"):
+        offline.format_table(results, units="feet")
+
+
+def test_malformed_frame_annotations_are_refused_naming_the_file(tmp_path):
+    from dcling_jax.data.format import DatasetError, read_frame_annotations
+
+    assert read_frame_annotations(tmp_path) == {}
+    (tmp_path / "frame_annotations.json").write_text('{"obstacle_ahead": [1, 0]}')
+    with pytest.raises(DatasetError, match="frame_annotations.json"):
+        read_frame_annotations(tmp_path)

@@ -1,6 +1,6 @@
 """The one tiny model of the tests: its config, random parameters, a random training batch, a model checkpoint.
 
-`TINY` is the architecture of the tiny training configs (`experiments/configs/*_tiny.yaml`, checked by
+`TINY` is the tiny model preset, the architecture of `experiments/configs/finetune_tiny.yaml` (checked by
 tests/training/test_config.py), so the model functions, train steps and policies of every test compile for one
 set of shapes. `BATCH` is those configs' batch size. Parameters are numpy draws into the shapes of
 `jax.eval_shape(model.init)` (`Method.random_params`), which compiles nothing.
@@ -17,23 +17,10 @@ import numpy as np
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.methods import get_method
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.config import MODEL_PRESETS, NomadConfig
 from dcling_jax.models.store import ModelMeta, save_model
 
-TINY = NomadConfig(
-    encoding_size=64,  # with 32 the distance head's middle layer has 2 units, which random weights leave dead
-    context_size=3,
-    width_mult=0.25,
-    depth_mult=0.25,
-    mha_num_attention_heads=2,
-    mha_num_attention_layers=1,
-    mha_ff_dim_factor=2,
-    down_dims=(16, 32),
-    diffusion_step_embed_dim=32,
-    len_traj_pred=8,
-    num_diffusion_iters=10,
-    image_size=(32, 32),
-)
+TINY = MODEL_PRESETS["tiny"]
 BATCH = 4
 
 

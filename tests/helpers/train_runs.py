@@ -1,6 +1,6 @@
 """Helpers of the `dcling train` tests: the command line of a tiny run, running it, reading its checkpoints.
 
-A tiny run is `experiments/configs/<method>_tiny.yaml` pointed at a synthetic dataset with `--set`. Runs go
+A tiny run is `experiments/configs/finetune_tiny.yaml` with `--method` pointed at a synthetic dataset with `--set`. Runs go
 either in this process (`run_in_process`, through `dcling_jax.cli.main`) or in a child process (`command` +
 `child_env`), which sees the same persistent compilation cache and optimisation setting (JAX_COMPILATION_CACHE_DIR
 and JAX_DISABLE_MOST_OPTIMIZATIONS, set by tests/conftest.py).
@@ -40,7 +40,7 @@ def train_args(method: str, workdir: Path, data_root: Path, *sets: str, init: Pa
         f"datasets.synthetic.train={data_root / 'splits' / 'train'}",
         f"datasets.synthetic.test={data_root / 'splits' / 'test'}",
     ]
-    args = ["train", "--config", str(CONFIGS / f"{method}_tiny.yaml"), "--workdir", str(workdir)]
+    args = ["train", "--config", str(CONFIGS / "finetune_tiny.yaml"), "--method", method, "--workdir", str(workdir)]
     for value in (*data, *sets):
         args += ["--set", value]
     if init is not None:

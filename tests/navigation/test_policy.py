@@ -163,7 +163,7 @@ def test_dcling_policy_reads_depth_through_the_navigator(tiny_dcling_checkpoint)
     rng = np.random.default_rng(4)
     topomap, obs = _images(rng, 2), _images(rng, 4)
     near, far = (Navigator(policy, topomap, radius=0, num_samples=2, seed=0).step(obs, np.full((4, 32, 32), d, np.float32)) for d in (0.1, 0.9))
-    assert not np.allclose(near.distances, far.distances)
+    np.testing.assert_array_equal(near.distances, far.distances)  # dcling's distance head is the frozen NoMaD's
     assert not np.allclose(near.waypoints, far.waypoints)
     assert np.all(np.isfinite(near.waypoints)) and np.all(np.isfinite(far.waypoints))
 

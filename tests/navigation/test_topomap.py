@@ -161,3 +161,36 @@ def test_controller_waits_for_context_then_navigates_with_normalised_depth():
 def test_controller_requires_reset():
     with pytest.raises(RuntimeError, match="reset"):
         NavigatorController(ScriptedPolicy([])).act([])
+
+
+def test_ground_truth_localisation_uses_node_positions_not_the_policy():
+    # the policy insists the robot is at node 0; the robot is truly 0.2 m past node 3 (nodes 0.45 m apart)
+    policy = ScriptedPolicy(positions=[0, 0])
+    positions = np.stack([0.45 * np.arange(10), np.zeros(10)], axis=-1)
+    nav = Navigator(policy, topomap(10), radius=4, max_v=0.45, frame_rate=3, localization="ground_truth", node_positions=positions)
+    step = nav.step(OBS, position=np.array([1.55, 0.0]))
+    np.testing.assert_allclose(step.distances[:5], np.abs(0.45 * np.arange(5) - 1.55) / 0.15, rtol=1e-5)
+    np.testing.assert_allclose(step.predicted_distances[:5], np.arange(5))
+    assert step.closest_node == 3 and step.subgoal_node == 4  # 0.2 m = 1.3 frames < close_threshold 3
+    step = nav.step(OBS, position=np.array([0.45 * 9, 0.1]))
+    assert step.closest_node == 8  # the window (4 +- 4) does not reach the goal node yet
+    assert not step.reached_goal
+
+
+def test_ground_truth_localisation_needs_positions():
+    with pytest.raises(ValueError, match="node_positions"):
+        Navigator(ScriptedPolicy([]), topomap(3), localization="ground_truth")
+    with pytest.raises(ValueError, match="localization"):
+        Navigator(ScriptedPolicy([]), topomap(3), localization="gps")
+    nav = Navigator(ScriptedPolicy([0]), topomap(3), localization="ground_truth", node_positions=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="position"):
+        nav.step(OBS)
+
+
+def test_controller_localises_on_the_frames_poses():
+    policy = ScriptedPolicy(positions=[0])
+    controller = NavigatorController(policy, radius=2, localization="ground_truth", max_v=0.45, frame_rate=3)
+    controller.reset([Frame(img, np.ones((H, W), np.float32), (0.45 * n, 0.0, 0.0)) for n, img in enumerate(topomap(6))])
+    history = [Frame(OBS[0], np.ones((H, W), np.float32), (0.9, 0.05, 0.0)) for _ in range(4)]
+    controller.act(history)
+    assert controller.last_info["closest_node"] == 2

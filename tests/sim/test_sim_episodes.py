@@ -5,13 +5,21 @@ import json
 import numpy as np
 import pytest
 
-from dcling_jax.sim import scenes as S
-from dcling_jax.sim.episodes import ExpertController, StraightController, build_topomap, evaluate_scenario, mean_ci95
+from dcling_jax.sim import scenarios
+from dcling_jax.sim.episodes import (
+    NODE_SPACING_M,
+    ExpertController,
+    StraightController,
+    build_topomap,
+    evaluate_scenario,
+    mean_ci95,
+    wilson_ci95,
+)
 
 SIZE = (48, 36)
 
 
-@pytest.mark.parametrize("name", list(S.SCENARIOS))
+@pytest.mark.parametrize("name", list(scenarios.SCENARIOS))
 def test_expert_as_the_policy_succeeds_in_every_scenario(name, tmp_path):
     summary = evaluate_scenario(name, ExpertController(), trials=1, seed=0, out_dir=tmp_path, image_size=SIZE, progress=False)
     trial = summary["per_trial"][0]
@@ -29,8 +37,33 @@ def test_driving_straight_fails_basic_obstacle_by_intervention(tmp_path):
     assert lo <= summary["interventions_per_trial"]["mean"] <= hi
 
 
+@pytest.mark.parametrize("name", ["basic_obstacle", "single_obstacle"])
+def test_the_route_reference_drives_into_the_unmapped_obstacle(name, tmp_path):
+    # the lower bound of the closed-loop tables: the expert blind to what the map lacks
+    summary = evaluate_scenario(name, ExpertController("map"), trials=1, seed=0, out_dir=tmp_path, image_size=SIZE, progress=False)
+    assert summary["success_rate"] == 0.0 and summary["per_trial"][0]["interventions"] > 0
+    assert summary["success_ci95"] == pytest.approx(list(wilson_ci95(0, 1)))
+    with pytest.raises(ValueError, match="knows"):
+        ExpertController("everything")
+
+
+def test_wilson_interval():
+    lo, hi = wilson_ci95(8, 10)  # the textbook case: 0.8 of 10 -> [0.490, 0.943]
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    assert wilson_ci95(0, 10)[0] == pytest.approx(0.0, abs=1e-12) and wilson_ci95(10, 10)[1] == pytest.approx(1.0)
+    assert wilson_ci95(10, 10)[0] == pytest.approx(0.7225, abs=1e-4)
+
+
+def test_default_map_nodes_are_one_second_of_driving_apart():
+    scene = scenarios.make_scenario_scene("single_obstacle", 0).with_image_size(SIZE)
+    frames, _, _ = build_topomap(scene)
+    gaps = np.linalg.norm(np.diff([f.pose[:2] for f in frames], axis=0), axis=1)
+    assert NODE_SPACING_M == pytest.approx(0.45)
+    assert np.all(gaps[:-1] > 0.44) and np.all(gaps[:-1] < 0.6)
+
+
 def test_topomap_nodes_are_uniformly_spaced_frames_of_the_mapped_route():
-    scene = S.make_scenario_scene("basic_obstacle", 0).with_image_size(SIZE)
+    scene = scenarios.make_scenario_scene("basic_obstacle", 0).with_image_size(SIZE)
     frames, route, expert_time = build_topomap(scene, node_spacing_m=1.0)
     nodes = np.array([f.pose[:2] for f in frames])
     gaps = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
@@ -96,8 +129,18 @@ def test_cli_eval_builds_the_controller_from_the_checkpoint_and_runs_every_scena
     assert dcling(args) == 0
     assert loaded == [str(tmp_path / "ckpt")]
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
-    assert [line["scenario"] for line in lines] == list(S.SCENARIOS)
-    for name in S.SCENARIOS:
+    assert [line["scenario"] for line in lines] == list(scenarios.SCENARIOS)
+    for name in scenarios.SCENARIOS:
         summary = json.loads((tmp_path / "eval" / f"{name}_summary.json").read_text())
         assert summary["per_trial"][0]["steps"] <= 4 and summary["success_rate"] == 0.0
         assert (tmp_path / "eval" / f"{name}_trial00.png").exists()
+
+
+def test_cli_eval_runs_a_reference_row(tmp_path, capsys):
+    from dcling_jax.cli import main as dcling
+
+    args = ["sim", "eval", "--reference", "route", "--scenario", "single_obstacle", "--trials", "1", "--out", str(tmp_path),
+            "--image-size", "32", "24"]
+    assert dcling(args) == 0
+    (line,) = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    assert line["scenario"] == "single_obstacle" and line["success_rate"] == 0.0 and len(line["success_ci95"]) == 2

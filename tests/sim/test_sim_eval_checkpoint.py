@@ -14,7 +14,7 @@ import pytest
 from dcling_jax.cli import main
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.store import META_FILE, ModelMeta
-from dcling_jax.sim.scenes import SCENARIOS
+from dcling_jax.sim.scenarios import SCENARIOS
 
 pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 

@@ -12,7 +12,7 @@ from dcling_jax.data.format import list_trajectories, read_depth_png, read_split
 from dcling_jax.data.synthetic import write_synthetic_dataset
 from dcling_jax.sim import generate
 from dcling_jax.sim.generate import METRIC_WAYPOINT_SPACING_M, Drive, dataset_name, generate_dataset
-from dcling_jax.sim.scenes import DOMAINS
+from dcling_jax.sim.domains import DOMAINS
 
 SIZE = (48, 36)
 

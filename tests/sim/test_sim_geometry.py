@@ -5,24 +5,24 @@ import math
 import numpy as np
 import pytest
 
-from dcling_jax.sim import scenes as S
+from dcling_jax.sim import domains, geometry, scenes
 from dcling_jax.sim.robot import MAX_V, MAX_W, World, follow_waypoint, integrate, to_robot_frame
 
-MATS = S.office_materials(np.random.default_rng(0))
-CAMERA = S.CameraSpec("pinhole", 110.0, 0.5, (32, 24))
+MATS = domains.office_materials(np.random.default_rng(0))
+CAMERA = scenes.CameraSpec("pinhole", 110.0, 0.5, (32, 24))
 
 
 def _scene(people=()):
     boxes = (
-        S.Box((3.0, 0.0), (0.3, 0.6), 1.0, "wood", yaw=0.5, kind="desk"),
-        S.Box((-2.0, 1.0), (1.0, 0.1), 2.0, "office_wall"),
+        scenes.Box((3.0, 0.0), (0.3, 0.6), 1.0, "wood", yaw=0.5, kind="desk"),
+        scenes.Box((-2.0, 1.0), (1.0, 0.1), 2.0, "office_wall"),
     )
-    cyls = (S.Cylinder((0.0, -2.5), 0.3, 1.0, "metal", "bin"),)
-    return S.Scene("geometry", (-5.0, -5.0, 6.0, 5.0), CAMERA, MATS, "carpet", boxes=boxes, cylinders=cyls, people=people)
+    cyls = (scenes.Cylinder((0.0, -2.5), 0.3, 1.0, "metal", "bin"),)
+    return scenes.Scene("geometry", (-5.0, -5.0, 6.0, 5.0), CAMERA, MATS, "carpet", boxes=boxes, cylinders=cyls, people=people)
 
 
 def _robot_clearance(scene, xy):
-    return max(min(S.footprint_distance(scene, xy) - S.ROBOT_RADIUS_M, S.CLEARANCE_RANGE_M), -1.0)
+    return max(min(geometry.footprint_distance(scene, xy) - scenes.ROBOT_RADIUS_M, scenes.CLEARANCE_RANGE_M), -1.0)
 
 
 def test_clearance_matches_exact_geometry_at_random_points():
@@ -35,7 +35,7 @@ def test_clearance_matches_exact_geometry_at_random_points():
         if expected < 0.0:
             continue
         world.set_state((xy[0], xy[1], rng.uniform(-np.pi, np.pi)))
-        assert world.clearance() == pytest.approx(min(expected, S.CLEARANCE_RANGE_M), abs=0.01), xy
+        assert world.clearance() == pytest.approx(min(expected, scenes.CLEARANCE_RANGE_M), abs=0.01), xy
         checked += 1
     assert checked > 200
 
@@ -45,7 +45,7 @@ def test_collision_reported_exactly_when_footprints_overlap():
     world = World(scene)
     # approach the rotated desk along x at y = 0: exact contact where the robot's disc touches its footprint
     xs = np.linspace(1.5, 2.6, 111)
-    overlap = [S.footprint_distance(scene, (x, 0.0)) < S.ROBOT_RADIUS_M for x in xs]
+    overlap = [geometry.footprint_distance(scene, (x, 0.0)) < scenes.ROBOT_RADIUS_M for x in xs]
     reported = []
     for x in xs:
         world.set_state((x, 0.0, 0.0))
@@ -60,7 +60,7 @@ def test_collision_reported_exactly_when_footprints_overlap():
 
 
 def test_moving_person_collides_when_it_reaches_the_robot():
-    person = S.Person(((0.0, 3.0), (0.0, -3.0)), speed=1.0, material="clothes")
+    person = scenes.Person(((0.0, 3.0), (0.0, -3.0)), speed=1.0, material="clothes")
     world = World(_scene(people=(person,)))
     world.set_state((0.0, 0.0, 0.0), time=0.0)  # the person is 3 m away
     assert world.colliding() == []
@@ -71,7 +71,7 @@ def test_moving_person_collides_when_it_reaches_the_robot():
 
 
 def test_person_walks_back_and_forth_along_its_path():
-    person = S.Person(((0.0, 0.0), (4.0, 0.0), (4.0, 2.0)), speed=0.5, material="clothes", phase_m=1.0)
+    person = scenes.Person(((0.0, 0.0), (4.0, 0.0), (4.0, 2.0)), speed=0.5, material="clothes", phase_m=1.0)
     assert np.allclose(person.position(0.0), [1.0, 0.0])
     assert np.allclose(person.position(10.0), [4.0, 2.0])  # 1 + 5 m = the end of the 6 m path
     assert np.allclose(person.position(14.0), [4.0, 0.0])  # and 2 m back

@@ -6,20 +6,20 @@ import math
 import numpy as np
 import pytest
 
-from dcling_jax.sim import scenes as S
+from dcling_jax.sim import domains, mjcf, scenes
 from dcling_jax.sim.robot import World, fisheye_maps
 
-MATS = S.office_materials(np.random.default_rng(0))
+MATS = domains.office_materials(np.random.default_rng(0))
 
 
 def _wall_scene(camera, distance, pillars=()):
-    wall = S.Box((distance + 0.1, 0.0), (0.1, 40.0), 25.0, "office_wall")
-    return S.Scene("wall", (-1.0, -40.0, distance + 1.0, 40.0), camera, MATS, "carpet", boxes=(wall,), cylinders=tuple(pillars))
+    wall = scenes.Box((distance + 0.1, 0.0), (0.1, 40.0), 25.0, "office_wall")
+    return scenes.Scene("wall", (-1.0, -40.0, distance + 1.0, 40.0), camera, MATS, "carpet", boxes=(wall,), cylinders=tuple(pillars))
 
 
 @pytest.mark.parametrize("kind,hfov", [("pinhole", 110.0), ("fisheye", 125.0)])
 def test_depth_of_a_wall_is_its_distance_in_every_pixel_facing_it(kind, hfov):
-    camera = S.CameraSpec(kind, hfov, 0.5, (64, 48))
+    camera = scenes.CameraSpec(kind, hfov, 0.5, (64, 48))
     world = World(_wall_scene(camera, 3.7))
     world.set_state((0.0, 0.0, 0.0), 0.0)
     rgb, depth = world.render()
@@ -35,10 +35,10 @@ def test_depth_of_a_wall_is_its_distance_in_every_pixel_facing_it(kind, hfov):
 def test_pinhole_horizontal_field_of_view_is_as_asked():
     """Pillars at +-30 and +-50 degrees in front of a far wall appear at the columns the asked fov predicts."""
     w, h, hfov = 96, 48, 110.0
-    camera = S.CameraSpec("pinhole", hfov, 0.5, (w, h))
+    camera = scenes.CameraSpec("pinhole", hfov, 0.5, (w, h))
     d = 2.0
     angles = (-50.0, -30.0, 30.0, 50.0)
-    pillars = tuple(S.Cylinder((d, d * math.tan(math.radians(a))), 0.02, 3.0, "metal") for a in angles)
+    pillars = tuple(scenes.Cylinder((d, d * math.tan(math.radians(a))), 0.02, 3.0, "metal") for a in angles)
     world = World(_wall_scene(camera, 6.0, pillars))
     world.set_state((0.0, 0.0, 0.0), 0.0)
     _, depth = world.render()
@@ -59,8 +59,8 @@ def test_fisheye_remap_is_equidistant_on_a_known_pattern():
     sin(theta) * (u, v) / r at fisheye offset (u, v), radius r, with theta = r / f."""
     import cv2
 
-    camera = S.CameraSpec("fisheye", 125.0, 0.4, (64, 64))  # square: the corners lie outside the image circle
-    rw, rh, rfov = S.render_resolution(camera)
+    camera = scenes.CameraSpec("fisheye", 125.0, 0.4, (64, 64))  # square: the corners lie outside the image circle
+    rw, rh, rfov = mjcf.render_resolution(camera)
     f_pin = (rw / 2) / math.tan(math.radians(rfov / 2))
     u, v = np.meshgrid(np.arange(rw) + 0.5 - rw / 2, np.arange(rh) + 0.5 - rh / 2)
     norm = np.sqrt(u**2 + v**2 + f_pin**2)
@@ -74,17 +74,17 @@ def test_fisheye_remap_is_equidistant_on_a_known_pattern():
     inside = theta < math.radians(70.0)  # beyond, the pinhole's tan stretches and interpolation blurs
     assert inside.mean() > 0.7
     assert np.max(np.abs(fish[..., :2][inside] - expected[inside])) < 0.005
-    outside = theta > math.radians(S.FISHEYE_MAX_THETA_DEG) + 0.02
+    outside = theta > math.radians(mjcf.FISHEYE_MAX_THETA_DEG) + 0.02
     assert outside.any() and np.all(fish[outside] == -9)  # outside the image circle: no pixel
     # the left and right edges of the image are at half the field of view
     assert abs(theta[h // 2, 0] - math.radians(125.0 / 2)) < 0.02
 
 
 def test_fisheye_sees_a_marker_at_its_equidistant_radius():
-    camera = S.CameraSpec("fisheye", 125.0, 0.5, (96, 72))
+    camera = scenes.CameraSpec("fisheye", 125.0, 0.5, (96, 72))
     angle = 45.0
     d = 2.0
-    marker = S.Cylinder((d, -d * math.tan(math.radians(angle))), 0.06, 3.0, "metal")
+    marker = scenes.Cylinder((d, -d * math.tan(math.radians(angle))), 0.06, 3.0, "metal")
     world = World(_wall_scene(camera, 6.0, (marker,)))
     world.set_state((0.0, 0.0, 0.0), 0.0)
     _, depth = world.render()
@@ -103,9 +103,9 @@ def test_without_a_gl_backend_rendering_raises_a_clear_error():
 
     code = (
         "import numpy as np\n"
-        "from dcling_jax.sim import scenes as S\n"
+        "from dcling_jax.sim import scenarios\n"
         "from dcling_jax.sim.robot import World\n"
-        "scene = S.make_scenario_scene('single_obstacle', 0).with_image_size((32, 24))\n"
+        "scene = scenarios.make_scenario_scene('single_obstacle', 0).with_image_size((32, 24))\n"
         "World(scene).render()\n"
     )
     env = {**__import__("os").environ, "MUJOCO_GL": "disable"}

@@ -121,6 +121,17 @@ def test_a_checkpoint_without_its_manifest_is_unfinished_and_skipped(tmp_path):
     assert restored.step == 2 and "save did not finish" in restored.damaged[0][1]
 
 
+def test_a_run_stopped_while_saving_its_first_checkpoint_starts_afresh(tmp_path):
+    directory = tmp_path / "ckpt"
+    with Checkpointer(directory, 1, 3, {"format_version": 2}) as ckpt:
+        ckpt.save(1, _state(1), _frozen(1))
+    (directory / "1" / CHECKSUMS_FILE).unlink()  # killed between orbax's commit and the manifest
+    with Checkpointer(directory, 1, 3, {}) as ckpt:
+        assert ckpt.restore_latest(set_aside=False) is None and (directory / "1").is_dir()  # a reader moves nothing
+        assert ckpt.restore_latest(_state(0), _frozen(0)) is None
+    assert (directory / "damaged" / "1").is_dir() and not (directory / "1").exists()  # kept, out of the way
+
+
 def test_reading_without_set_aside_moves_nothing_and_a_second_damage_keeps_the_first(tmp_path):
     directory = tmp_path / "ckpt"
     _three_checkpoints(directory)

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from dcling_jax.data.config import DatasetSpec
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.config import MODEL_PRESETS, NomadConfig
 from dcling_jax.training.config import (
     ConfigError,
     DatasetConfig,
@@ -32,52 +32,51 @@ def _minimal(**extra):
     return {"method": "dcling", "datasets": {"recon": dict(DATASET)}, **extra}
 
 
-def test_shipped_configs_exist_for_every_method_and_size():
-    names = {p.stem for p in CONFIGS}
-    for method in ("nomad_ft", "nomad_ef", "dcling", "dcling_rgb"):
-        assert {method, f"{method}_small", f"{method}_tiny"} <= names
-    assert {"nomad_pretrain", "nomad_pretrain_small"} <= names
+def test_one_fine_tuning_config_per_scale_and_one_pre_training_config_per_size():
+    assert {p.name for p in CONFIGS} == {"finetune.yaml", "finetune_small.yaml", "finetune_tiny.yaml", "pretrain.yaml",
+                                         "pretrain_small.yaml"}
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_shipped_config_loads_and_says_how_to_run_it(path):
-    config = load_config(path)
     text = path.read_text()
-    assert text.startswith("# ")
-    header = text.split("\nmethod:")[0]
-    assert f"--config experiments/configs/{path.name}" in header
-    assert "Cost:" in header
-    if not path.stem.startswith("nomad_pretrain"):
-        assert config.method == path.stem.removesuffix("_small").removesuffix("_tiny")
-    assert config.run_name == path.stem
+    assert text.startswith("# ") and "Cost:" in text and "python -c" not in text
+    assert f"--config experiments/configs/{path.name}" in text
+    if path.stem.startswith("pretrain"):
+        assert load_config(path).method == "nomad_ft"  # pre-training is full training from a random start
+    else:
+        with pytest.raises(ConfigError, match="names no method; pass one"):
+            load_config(path)
+        for method in ("nomad_ft", "dcling", "dcling_zd"):
+            assert load_config(path, method=method).method == method
+        assert "--method" in text
 
 
-@pytest.mark.parametrize("method", ["nomad_ft", "nomad_ef", "dcling", "dcling_rgb"])
-def test_full_size_fine_tuning_configs_use_the_papers_settings(method):
-    config = load_config(CONFIG_DIR / f"{method}.yaml")
+def test_full_size_fine_tuning_config_uses_the_papers_settings():
+    config = load_config(CONFIG_DIR / "finetune.yaml", method="dcling")
     assert (config.epochs, config.batch_size, config.lr) == (30, 256, 2.5e-5)
     assert (config.optimizer, config.scheduler, config.warmup) == ("adamw", "cosine", True)
     assert config.weight_decay == 0.01
-    assert config.model == NomadConfig()
+    assert config.model == NomadConfig() == MODEL_PRESETS["nomad"]
 
 
-def test_small_configs_share_the_architecture_of_the_small_pretraining():
-    pretrain = load_config(CONFIG_DIR / "nomad_pretrain_small.yaml").model
-    for path in CONFIG_DIR.glob("*_small.yaml"):
-        config = load_config(path)
-        assert config.model == pretrain, path.name
-        assert 16 <= config.batch_size <= 32
-
-
-def test_tiny_configs_have_the_tests_tiny_model_and_batch():
-    """The tests compile one tiny architecture: the CLI runs of the tiny configs and tests/helpers/tiny.py agree."""
+def test_configs_of_a_size_share_its_model_preset():
     from tests.helpers.tiny import BATCH, TINY
 
-    tiny = sorted(CONFIG_DIR.glob("*_tiny.yaml"))
-    assert tiny
-    for path in tiny:
-        config = load_config(path)
-        assert (config.model, config.batch_size) == (TINY, BATCH), path.name
+    assert load_config(CONFIG_DIR / "pretrain_small.yaml").model == MODEL_PRESETS["small"]
+    assert load_config(CONFIG_DIR / "finetune_small.yaml", method="dcling").model == MODEL_PRESETS["small"]
+    assert load_config(CONFIG_DIR / "pretrain.yaml").model == MODEL_PRESETS["nomad"]
+    tiny = load_config(CONFIG_DIR / "finetune_tiny.yaml", method="nomad_ft")
+    assert (tiny.model, tiny.batch_size) == (TINY, BATCH)  # the tests compile this one tiny architecture
+
+
+def test_a_model_preset_can_be_changed_by_keys_beside_it(tmp_path):
+    config = config_from_dict(_minimal(model="small", image_size=[96, 96]))
+    assert config.model == dataclasses.replace(MODEL_PRESETS["small"], image_size=(96, 96))
+    path = _write(tmp_path, yaml.safe_dump(_minimal(model="tiny")))
+    assert load_config(path, ["encoding_size=32"]).model.encoding_size == 32
+    with pytest.raises(ConfigError, match="'smal' is not a preset.*did you mean 'small'"):
+        config_from_dict(_minimal(model="smal"))
 
 
 def test_misspelt_keys_name_the_key_and_the_closest_valid_one(tmp_path):
@@ -148,7 +147,7 @@ def test_overrides_replace_values_and_reach_nested_and_model_keys(tmp_path):
 
 
 def test_to_dict_round_trips_through_json():
-    config = load_config(CONFIG_DIR / "dcling_small.yaml")
+    config = load_config(CONFIG_DIR / "finetune_small.yaml", method="dcling")
     again = config_from_dict(json.loads(json.dumps(config.to_dict())))
     assert again == config
     assert isinstance(again.model.down_dims, tuple)

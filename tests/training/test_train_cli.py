@@ -113,7 +113,8 @@ def test_tensorboard_events_hold_the_expected_tags(tiny_data, tiny_nomad_model, 
     expected = {f"train/{name}" for name in scalars}
     expected |= {f"eval/synthetic/{name}" for name in ("gc_diffusion_loss", "gc_dist_loss", "gc_action_loss",
                                                        "uc_action_loss", "gc_action_cos_sim", "gc_ade_m", "gc_fde_m",
-                                                       "uc_ade_m", "uc_fde_m", "random_diffusion_loss")}
+                                                       "uc_ade_m", "uc_fde_m", "random_diffusion_loss",
+                                                       "gc_dist_constant_loss")}
     assert expected <= events.keys(), sorted(expected - events.keys())
     assert [step for step, _ in events["train/loss"]] == [1, 2]
     assert all(np.isfinite(value) for _, value in events["train/loss"])

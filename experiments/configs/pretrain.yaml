@@ -1,17 +1,15 @@
 # NoMaD pre-training from scratch on the simulator's pre-training domains, full-size model, nomad.yaml's
 # training settings (batch 256, lr 1e-4, AdamW, cosine with 4 warm-up epochs). Every parameter is trained from
-# a random initialisation (method nomad_ft without --init). The result is the --init of the full-size
-# fine-tuning configs (nomad_ft.yaml, nomad_ef.yaml, dcling.yaml, dcling_rgb.yaml).
+# a random initialisation (method nomad_ft without --init). The result is the --init of finetune.yaml.
 #
-# Run:  dcling train --config experiments/configs/nomad_pretrain.yaml --workdir runs/nomad_pretrain
+# Run:  dcling train --config experiments/configs/pretrain.yaml --workdir runs/pretrain
 # Data:
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-open', 1000, 0, 'data/sim/pretrain-open')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-corridor', 1000, 0, 'data/sim/pretrain-corridor')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-cluttered', 1000, 0, 'data/sim/pretrain-cluttered')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-crowd', 1000, 0, 'data/sim/pretrain-crowd')"
-# Cost: about 44 s per step at batch 256 on a 2-core CPU (see nomad_ft.yaml): an accelerator job.
+#   dcling sim generate --domain pretrain-open --trajectories 1000 --seed 0 --out data/sim/pretrain-open
+#   dcling sim generate --domain pretrain-corridor --trajectories 1000 --seed 1000 --out data/sim/pretrain-corridor
+#   dcling sim generate --domain pretrain-cluttered --trajectories 1000 --seed 2000 --out data/sim/pretrain-cluttered
+#   dcling sim generate --domain pretrain-crowd --trajectories 1000 --seed 3000 --out data/sim/pretrain-crowd
+# Cost: about 44 s per step at batch 256 on a 2-core CPU (see finetune.yaml): an accelerator job.
 method: nomad_ft
-run_name: nomad_pretrain
 seed: 0
 batch_size: 256
 epochs: 100
@@ -24,19 +22,7 @@ warmup_epochs: 4
 clipping: false
 goal_mask_prob: 0.5
 alpha: 1.0e-4
-model:                       # the public NoMaD architecture (nomad.yaml)
-  encoding_size: 256
-  context_size: 3
-  width_mult: 1.0
-  depth_mult: 1.0
-  mha_num_attention_heads: 4
-  mha_num_attention_layers: 4
-  mha_ff_dim_factor: 4
-  down_dims: [64, 128, 256]
-  diffusion_step_embed_dim: 256
-  len_traj_pred: 8
-  num_diffusion_iters: 10
-  image_size: [96, 96]       # width, height
+model: nomad                 # MODEL_PRESETS in dcling_jax/models/config.py
 datasets:                    # the four pre-training domains; office is held out for fine-tuning
   sim_pretrain_open:
     data_folder: data/sim/pretrain-open/sim_pretrain_open

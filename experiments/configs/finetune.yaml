@@ -1,22 +1,22 @@
-# D-CLING RGB-only ablation: as dcling, but the trainable copy sees RGB only (3 channels).
-# Full-size model, the paper's fine-tuning settings: 30 epochs, batch 256, lr 2.5e-5, AdamW, cosine with warm-up.
+# Fine-tuning protocol, full size: one file for every method (the method comes from the command line).
+# The public NoMaD architecture and the paper's fine-tuning settings: 30 epochs, batch 256, lr 2.5e-5, AdamW, cosine
+# with warm-up; train on the office domain, the pre-training domains test-only (forgetting).
 #
-# Run:  dcling train --config experiments/configs/dcling_rgb.yaml --init CKPT --workdir runs/dcling_rgb
-#       CKPT: the public nomad.pth (or its converted checkpoint), or the full-size simulator pre-training
-#       (runs/nomad_pretrain). Re-running the same command resumes from the newest checkpoint in --workdir.
-# Data: RGB (depth is not read) from the simulator, one folder per domain:
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('office', 200, 0, 'data/sim/office')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-open', 200, 0, 'data/sim/pretrain-open')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-corridor', 200, 0, 'data/sim/pretrain-corridor')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-cluttered', 200, 0, 'data/sim/pretrain-cluttered')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-crowd', 200, 0, 'data/sim/pretrain-crowd')"
+# Run:  dcling train --config experiments/configs/finetune.yaml --method dcling --init CKPT
+#       (--method: nomad_ft, nomad_ef, dcling, dcling_rgb or dcling_zd; the work directory defaults to
+#       runs/finetune_<method>.) CKPT: the public nomad.pth (or its converted checkpoint), or the full-size simulator
+#       pre-training (runs/pretrain). Re-running the same command resumes from the newest checkpoint.
+# Data: RGB-D from the simulator, one folder per domain:
+#   dcling sim generate --domain pretrain-open --trajectories 200 --seed 0 --out data/sim/pretrain-open
+#   dcling sim generate --domain pretrain-corridor --trajectories 200 --seed 1000 --out data/sim/pretrain-corridor
+#   dcling sim generate --domain pretrain-cluttered --trajectories 200 --seed 2000 --out data/sim/pretrain-cluttered
+#   dcling sim generate --domain pretrain-crowd --trajectories 200 --seed 3000 --out data/sim/pretrain-crowd
+#   dcling sim generate --domain office --trajectories 200 --seed 4000 --out data/sim/office
 #       For your own robot, point the office block at your dataset; when --init is the public nomad.pth,
 #       replace the test-only blocks with the public pre-training datasets (recon, go_stanford, ...) to measure
 #       forgetting on the data NoMaD was trained on.
 # Cost: about 44 s per step at batch 256 on a 2-core CPU (the public PyTorch step, 5.47 s at batch 32, scaled
 #       linearly), so run it on an accelerator; steps = 30 epochs x (training samples / 256).
-method: dcling_rgb
-run_name: dcling_rgb
 seed: 0
 batch_size: 256
 epochs: 30
@@ -39,19 +39,7 @@ distance:
 action:
   min_dist_cat: 3
   max_dist_cat: 20
-model:                       # the public NoMaD architecture (nomad.yaml)
-  encoding_size: 256
-  context_size: 3
-  width_mult: 1.0
-  depth_mult: 1.0
-  mha_num_attention_heads: 4
-  mha_num_attention_layers: 4
-  mha_ff_dim_factor: 4
-  down_dims: [64, 128, 256]
-  diffusion_step_embed_dim: 256
-  len_traj_pred: 8
-  num_diffusion_iters: 10
-  image_size: [96, 96]       # width, height
+model: nomad                 # MODEL_PRESETS in dcling_jax/models/config.py; must match the --init checkpoint
 datasets:                    # train on the office domain; the pre-training domains are test-only (forgetting)
   sim_office:
     data_folder: data/sim/office/sim_office

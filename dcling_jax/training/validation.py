@@ -7,7 +7,9 @@ The reference's logged quantities (`evaluate_nomad` / `_compute_losses_nomad`):
   and cosine similarity (per waypoint, over x and y) of the sampled waypoints against the labels (spacing units);
 - `gc_dist_loss`: MSE of the distance predicted with the goal visible.
 Added here: `{gc,uc}_ade_m` and `{gc,uc}_fde_m`, the action-masked ADE / FDE of those samples in metres
-(`evaluation.metrics`, origin excluded).
+(`evaluation.metrics`, origin excluded), and `gc_dist_constant_loss`, the MSE of the best constant prediction
+(the variance of the evaluated distance labels): the reference `gc_dist_loss` has to beat for the distance head
+to carry the goal at all.
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ def make_eval_batch(method: Method, config: NomadConfig, schedule: DDPMSchedule,
             if name == "gc":
                 dist = method.predict_distance(config, params, context)[:, 0]
                 out["gc_dist_loss"] = (jnp.sum(jnp.square(dist - batch["distance"])), b)
+                label = batch["distance"].astype(jnp.float32)
+                out["dist_label"], out["dist_label_sq"] = (jnp.sum(label), b), (jnp.sum(jnp.square(label)), b)
         return out
 
     return jax.jit(eval_batch)
@@ -98,7 +102,10 @@ def evaluate(eval_batch: Callable, params, batches: Iterable[dict], key: jax.Arr
         for name, (total, weight) in jax.device_get(out).items():
             sums[name] = sums.get(name, 0.0) + float(total)
             weights[name] = weights.get(name, 0.0) + float(weight)
-    return {name: sums[name] / max(weights[name], EPS) for name in sums}
+    means = {name: sums[name] / max(weights[name], EPS) for name in sums}
+    if "dist_label" in means:  # the labels' variance: E[d^2] - E[d]^2
+        means["gc_dist_constant_loss"] = max(means.pop("dist_label_sq") - means.pop("dist_label") ** 2, 0.0)
+    return means
 
 
 def waypoint_figure(frames: np.ndarray, predicted: np.ndarray, labels: np.ndarray):

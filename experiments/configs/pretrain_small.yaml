@@ -1,18 +1,16 @@
 # NoMaD pre-training from scratch on the simulator's pre-training domains, small CPU model (the architecture of
-# the *_small.yaml fine-tuning configs), batch 32, lr 1e-4, AdamW, cosine with 1 warm-up epoch. Every parameter
-# is trained from a random initialisation (method nomad_ft without --init).
+# finetune_small.yaml), batch 32, lr 1e-4, AdamW, cosine with 1 warm-up epoch. Every parameter is trained from a
+# random initialisation (method nomad_ft without --init).
 #
-# Run:  dcling train --config experiments/configs/nomad_pretrain_small.yaml --workdir runs/nomad_pretrain_small
+# Run:  dcling train --config experiments/configs/pretrain_small.yaml --workdir runs/pretrain_small
 # Data:
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-open', 100, 0, 'data/sim/pretrain-open')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-corridor', 100, 0, 'data/sim/pretrain-corridor')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-cluttered', 100, 0, 'data/sim/pretrain-cluttered')"
-#   python -c "from dcling_jax.sim.generate import generate_dataset as g; g('pretrain-crowd', 100, 0, 'data/sim/pretrain-crowd')"
-# Cost: roughly 0.5 s per step on a 2-core CPU (estimate, see nomad_ft_small.yaml); 400 trajectories give
-#       some 15k samples, about 500 steps per epoch, so the 20 epochs take on the order of a CPU-day.
-#       Lower epochs (or set max_steps) for a quicker, weaker model.
+#   dcling sim generate --domain pretrain-open --trajectories 100 --seed 0 --out data/sim/pretrain-open
+#   dcling sim generate --domain pretrain-corridor --trajectories 100 --seed 1000 --out data/sim/pretrain-corridor
+#   dcling sim generate --domain pretrain-cluttered --trajectories 100 --seed 2000 --out data/sim/pretrain-cluttered
+#   dcling sim generate --domain pretrain-crowd --trajectories 100 --seed 3000 --out data/sim/pretrain-crowd
+# Cost: 0.6-1 s per step on a 2-core CPU; 400 trajectories give some 25k samples, about 800 steps per epoch, so
+#       the 20 epochs take on the order of a CPU-day. Lower epochs (or set max_steps) for a quicker, weaker model.
 method: nomad_ft
-run_name: nomad_pretrain_small
 seed: 0
 batch_size: 32
 epochs: 20
@@ -25,19 +23,7 @@ warmup_epochs: 1
 clipping: false
 goal_mask_prob: 0.5
 alpha: 1.0e-4
-model:                       # reduced encoders for CPU; must match the checkpoint given to --init
-  encoding_size: 128
-  context_size: 3
-  width_mult: 0.5
-  depth_mult: 0.5
-  mha_num_attention_heads: 4
-  mha_num_attention_layers: 2
-  mha_ff_dim_factor: 4
-  down_dims: [32, 64, 128]
-  diffusion_step_embed_dim: 128
-  len_traj_pred: 8
-  num_diffusion_iters: 10
-  image_size: [64, 64]       # width, height
+model: small                 # MODEL_PRESETS in dcling_jax/models/config.py
 datasets:                    # the four pre-training domains; office is held out for fine-tuning
   sim_pretrain_open:
     data_folder: data/sim/pretrain-open/sim_pretrain_open
