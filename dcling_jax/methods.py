@@ -159,6 +159,20 @@ def _replace_subtree(params: dict, prefix: tuple[str, ...], subtree: dict, metho
     return traverse_util.unflatten_dict(flat)
 
 
+def _dcling(name: str, in_channels: int, depth_distance: bool, description: str) -> Method:
+    """A D-CLING variant: the frozen NoMaD `rgb`, its trainable copy `depth` reading `in_channels` (4: RGB-D)."""
+    return Method(
+        name,
+        lambda c: DCLING(c, in_channels=in_channels, depth_distance=depth_distance),
+        ((r"^rgb/", FROZEN), (r".*", TRAINABLE)),
+        needs_depth=in_channels == 4,
+        nomad_prefix=("rgb",),
+        copies=(("depth",),),
+        description=description,
+        needs_pretrained=True,
+    )
+
+
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
@@ -173,36 +187,9 @@ METHODS: dict[str, Method] = {
             description="early-fusion RGB-D",
             needs_pretrained=True,
         ),
-        Method(
-            "dcling",
-            lambda c: DCLING(c, in_channels=4),
-            ((r"^rgb/", FROZEN), (r".*", TRAINABLE)),
-            needs_depth=True,
-            nomad_prefix=("rgb",),
-            copies=(("depth",),),
-            description="D-CLING (RGB-D control copy)",
-            needs_pretrained=True,
-        ),
-        Method(
-            "dcling_zd",
-            lambda c: DCLING(c, in_channels=4, depth_distance=True),
-            ((r"^rgb/", FROZEN), (r".*", TRAINABLE)),
-            needs_depth=True,
-            nomad_prefix=("rgb",),
-            copies=(("depth",),),
-            description="D-CLING with a depth-conditioned distance head (c + Z_d(c'))",
-            needs_pretrained=True,
-        ),
-        Method(
-            "dcling_rgb",
-            lambda c: DCLING(c, in_channels=3),
-            ((r"^rgb/", FROZEN), (r".*", TRAINABLE)),
-            needs_depth=False,
-            nomad_prefix=("rgb",),
-            copies=(("depth",),),
-            description="D-CLING, RGB-only control copy",
-            needs_pretrained=True,
-        ),
+        _dcling("dcling", 4, False, "D-CLING (RGB-D control copy)"),
+        _dcling("dcling_zd", 4, True, "D-CLING with a depth-conditioned distance head (c + Z_d(c'))"),
+        _dcling("dcling_rgb", 3, False, "D-CLING, RGB-only control copy"),
     )
 }
 

@@ -29,27 +29,12 @@ import numpy as np
 METHODS = ("nomad_ft", "nomad_ef", "dcling")
 
 
-
-
-def random_batch(config, batch: int, seed: int) -> dict:
-    rng = np.random.default_rng(seed)
-    w, h = config.image_size
-    t = config.num_obs_frames
-    return {
-        "obs_frames": rng.integers(0, 256, (batch, t, h, w, 3), dtype=np.uint8),
-        "goal_image": rng.integers(0, 256, (batch, h, w, 3), dtype=np.uint8),
-        "obs_depth": rng.uniform(0.0, 1.0, (batch, t, h, w)).astype(np.float32),
-        "actions": np.cumsum(rng.uniform(0.0, 1.0, (batch, config.len_traj_pred, 2)), axis=1).astype(np.float32),
-        "distance": rng.integers(0, 20, (batch,), dtype=np.int32),
-        "action_mask": np.ones((batch,), np.float32),
-    }
-
-
 def bench_one(name: str, batch: int, steps: int, warmup: int, width_mult: float, image_size: int) -> dict:
     """Compile and time one method's train step in this process; returns the row as a dict."""
     import jax
 
     from dcling_jax.actions import NOMAD_ACTION_STATS
+    from dcling_jax.data.synthetic import random_batch
     from dcling_jax.diffusion import ddpm_schedule
     from dcling_jax.methods import get_method
     from dcling_jax.models.config import NomadConfig

@@ -50,6 +50,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from dcling_jax.sim import REFERENCE_CONTROLLERS  # names only: no JAX, no MuJoCo yet
+
 EXPERIMENTS = Path(__file__).resolve().parent
 CONFIGS = EXPERIMENTS / "configs"
 SCALES_DIR = EXPERIMENTS / "scales"
@@ -57,7 +59,7 @@ SCALES = ("smoke", "small", "full")
 FINETUNE_METHODS = ("nomad_ft", "nomad_ef", "dcling_rgb", "dcling")
 ZERO_SHOT = "nomad"
 MODELS = (ZERO_SHOT,) + FINETUNE_METHODS
-REFERENCES = ("expert", "route")  # the closed-loop reference rows, `dcling_jax.sim.REFERENCE_CONTROLLERS`
+REFERENCES = tuple(REFERENCE_CONTROLLERS)  # the closed-loop reference rows: expert, route
 TITLES = {
     "expert": "expert (upper bound)",
     "route": "along the mapped route (lower bound)",
@@ -297,7 +299,8 @@ def main(argv=None) -> int:
     names = [f"data/{d}" for d in domains] + ([] if args.init else ["pretrain"])
     names += [f"finetune/{m}" for m in FINETUNE_METHODS] + ["offline", "diversity", "figure5"]
     loop = scale["closed_loop"]
-    jobs = closed_loop_jobs(bool(loop.get("learned_localization", False)))
+    learned_localization = bool(loop.get("learned_localization", False))
+    jobs = closed_loop_jobs(learned_localization)
     names += [f"closed_loop/{where}/{m}/{s}" for where, m, s in jobs]
     stages = Stages(out, names)
 
@@ -349,7 +352,6 @@ def main(argv=None) -> int:
                                           office, scale["figure5"]["sequences"]))
 
     from dcling_jax.navigation.topomap import NavigatorController
-    from dcling_jax.sim import REFERENCE_CONTROLLERS
     from dcling_jax.sim.episodes import ExpertController, evaluate_scenario
     from dcling_jax.sim.generate import EXPERT_SPEED_M_S, RATE_HZ
 
@@ -365,7 +367,7 @@ def main(argv=None) -> int:
 
         stages.run(f"closed_loop/{where}/{model}/{scenario}", episodes)
 
-    closed_loop_tables(out, loop["trials"], bool(loop.get("learned_localization", False)))
+    closed_loop_tables(out, loop["trials"], learned_localization)
     print(f"results in {out}: table1.md, table2.md, table3.md, diversity.png, figure5_waypoints.png", flush=True)
     return 0
 

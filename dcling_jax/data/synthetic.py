@@ -78,3 +78,19 @@ def write_synthetic_dataset(
     write_split(split_root / "train", list(TRAJECTORY_NAMES))
     write_split(split_root / "test", list(TRAJECTORY_NAMES))
     return data_folder, split_root
+
+
+def random_batch(config, batch: int, seed: int) -> dict[str, np.ndarray]:
+    """A random training batch in the shapes the data loader gives for a `NomadConfig` (every goal and action
+    present), for tests and benchmarks: uint8 images, depth in [0, 1], cumulative actions in spacing units."""
+    rng = np.random.default_rng(seed)
+    w, h = config.image_size
+    t = config.num_obs_frames
+    return {
+        "obs_frames": rng.integers(0, 256, (batch, t, h, w, 3), dtype=np.uint8),
+        "goal_image": rng.integers(0, 256, (batch, h, w, 3), dtype=np.uint8),
+        "obs_depth": rng.uniform(0.0, 1.0, (batch, t, h, w)).astype(np.float32),
+        "actions": np.cumsum(rng.uniform(0.0, 1.0, (batch, config.len_traj_pred, 2)), axis=1).astype(np.float32),
+        "distance": rng.integers(0, 20, (batch,), dtype=np.int32),
+        "action_mask": np.ones((batch,), np.float32),
+    }

@@ -22,9 +22,8 @@ with no collision and no intervention.
 Reference controllers, for the two reference rows of a closed-loop table: `ExpertController("demonstrator")`,
 the expert that recorded the demonstrations (the map, the people, unmapped objects discovered within 2.5 m: the
 upper bound a policy that imitates it can reach), `ExpertController("map")`, the same expert blind to what the
-map lacks (it drives along the mapped route: the lower bound, what a policy that ignores its camera gets),
-and `ExpertController("scene")`, an expert that plans on the whole scene from the start (the two rows are named in
-`dcling_jax.sim.REFERENCE_CONTROLLERS`). `StraightController` drives straight ahead.
+map lacks (it drives along the mapped route: the lower bound, what a policy that ignores its camera gets); the
+two rows are named in `dcling_jax.sim.REFERENCE_CONTROLLERS`. `StraightController` drives straight ahead.
 
 Summary statistics over trials: success rate with its 95 % Wilson score interval (`wilson_ci95`), interventions
 per trial with a Student-t 95 % interval (`mean_ci95`).
@@ -51,7 +50,7 @@ SAFETY_CLEARANCE_M = 0.08
 GOAL_RADIUS_M = 1.0
 MAX_INTERVENTIONS = 10
 NODE_SPACING_M = EXPERT_SPEED_M_S * 1.0  # one second of driving
-EXPERT_KNOWLEDGE = ("demonstrator", "map", "scene")
+EXPERT_KNOWLEDGE = ("demonstrator", "map")
 
 
 class ExpertController:
@@ -69,9 +68,6 @@ class ExpertController:
     def bind_world(self, world: World) -> None:
         scene = world.scene
         self.world = world
-        if self.knows == "scene":
-            self.expert = Expert(Planner(scene, scene.goal), scene.people)
-            return
         mapped = scene.mapped()
         unmapped = [o for o in scene.boxes + scene.cylinders if not o.in_map]
         if self.knows == "demonstrator":

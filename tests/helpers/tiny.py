@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
+from dcling_jax.data import synthetic
 from dcling_jax.methods import get_method
 from dcling_jax.models.config import MODEL_PRESETS, NomadConfig
 from dcling_jax.models.store import ModelMeta, save_model
@@ -30,18 +31,8 @@ def random_params(method_name: str, seed: int, config: NomadConfig = TINY) -> di
 
 
 def random_batch(seed: int, batch: int = BATCH, config: NomadConfig = TINY) -> dict[str, np.ndarray]:
-    """A training batch as the data loader gives it: every goal and action present."""
-    rng = np.random.default_rng(seed)
-    w, h = config.image_size
-    t = config.num_obs_frames
-    return {
-        "obs_frames": rng.integers(0, 256, (batch, t, h, w, 3), dtype=np.uint8),
-        "goal_image": rng.integers(0, 256, (batch, h, w, 3), dtype=np.uint8),
-        "obs_depth": rng.uniform(0, 1, (batch, t, h, w)).astype(np.float32),
-        "actions": np.cumsum(rng.uniform(0, 1, (batch, config.len_traj_pred, 2)), axis=1).astype(np.float32),
-        "distance": rng.integers(0, 20, (batch,), dtype=np.int32),
-        "action_mask": np.ones((batch,), np.float32),
-    }
+    """A training batch as the data loader gives it: every goal and action present (`data.synthetic.random_batch`)."""
+    return synthetic.random_batch(config, batch, seed)
 
 
 def write_tiny_checkpoint(path: Path, method_name: str, seed: int = 0, extra: dict | None = None) -> Path:
