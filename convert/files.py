@@ -14,7 +14,8 @@ import numpy as np
 from convert.torch_nomad import load_state_dict, params_to_state_dict, state_dict_buffers, state_dict_to_params
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.models.config import NomadConfig
-from dcling_jax.models.store import ModelMeta, atomic_file, check_model_output, save_model
+from dcling_jax.errors import atomic_file
+from dcling_jax.models.store import ModelMeta, check_model_output, save_model
 
 
 def convert_file(pth: Path, out_dir: Path, force: bool = False) -> dict:

@@ -6,11 +6,15 @@ traceback.
 
 `check_output` is the rule every command that writes follows: a new path, or an empty folder, is written; an
 existing output is replaced only with `--force` and only when it is something this project wrote (the caller
-says how to recognise that); anything else is refused and left untouched.
+says how to recognise that); anything else is refused and left untouched. `atomic_directory` and `atomic_file`
+then write it so that a crash leaves either the old output or the new one, never a mix.
 """
 
 from __future__ import annotations
 
+import contextlib
+import shutil
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -39,3 +43,44 @@ def check_output(path: str | Path, force: bool, *, what: str, ours: Callable[[Pa
     if not force:
         raise UserError(f"{path} already exists; choose another path or pass --force to replace it")
     return True
+
+
+@contextlib.contextmanager
+def atomic_directory(out_dir: str | Path, replace: bool = False):
+    """Yield a temporary folder that becomes `out_dir` only if the block succeeds.
+
+    `replace` is what `check_output` decided: the existing `out_dir` is moved aside, the new one renamed into
+    place, and the old one removed only then (put back if the rename fails). Without it `out_dir` must be new
+    or an empty folder; the final rename fails, removing nothing, on anything else."""
+    out_dir = Path(out_dir).absolute()
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    holder = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        new, old = holder / "new", holder / "old"
+        new.mkdir()
+        yield new
+        if replace:
+            out_dir.rename(old)
+            try:
+                new.rename(out_dir)
+            except BaseException:
+                old.rename(out_dir)
+                raise
+        else:
+            new.rename(out_dir)
+    finally:
+        shutil.rmtree(holder)
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path):
+    """Yield a temporary file path that becomes `path` only if the block succeeds; a file at `path` is
+    replaced, so decide that first with `errors.check_output(..., file=True)`."""
+    path = Path(path).absolute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    holder = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    try:
+        yield holder / "new"
+        (holder / "new").replace(path)
+    finally:
+        shutil.rmtree(holder)

@@ -4,7 +4,7 @@ and no import, at module level or inside a function, reaches a higher layer.
 The layers, lowest first (a module may import its own layer and those below it):
 
 - the package root, `errors` and `compilation_cache`: no project imports;
-- `safe_pickle`, then `actions` (waypoint normalisation, no model code);
+- `safe_pickle` and `config_reader` (the one reader of typed configs), then `actions` (waypoint normalisation, no model code);
 - `data/`, then `sim/`: arrays and files, no model code (a closed-loop episode takes the policy as a callable);
 - `nn/`, then `models/` (which composes `nn/`), then `convert/` (which needs `models/` for parameter shapes,
   never the other way; `weights.py` imports it lazily, only for a `.pth`);
@@ -27,7 +27,7 @@ PACKAGES = ("dcling_jax", "convert")
 
 LAYERS = (
     ("dcling_jax", "dcling_jax.errors", "dcling_jax.compilation_cache"),
-    ("dcling_jax.safe_pickle",),
+    ("dcling_jax.safe_pickle", "dcling_jax.config_reader"),
     ("dcling_jax.actions",),
     ("dcling_jax.data",),
     ("dcling_jax.sim",),

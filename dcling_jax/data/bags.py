@@ -10,7 +10,6 @@ and every topic has a message, the latest messages form a sample.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import cv2
@@ -18,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dcling_jax.data.format import DatasetError, is_trajectory_folder, write_trajectory
-from dcling_jax.errors import check_output
+from dcling_jax.errors import atomic_directory, check_output
 
 _CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "16UC1": 1, "mono16": 1, "32FC1": 1}
 _DTYPES = {"16UC1": np.uint16, "mono16": np.uint16, "32FC1": np.float32}
@@ -78,8 +77,8 @@ def import_bag(bag: str | Path, out_folder: str | Path, image_topic: str, odom_t
     name) under `out_folder`. Returns the trajectory folder.
 
     An existing trajectory folder of that name is refused (UserError) unless `force`, and even then replaced only
-    when it holds just what `write_trajectory` writes; it is removed whole, after the bag has been read, so that
-    no frame of the old trajectory stays beside the new one."""
+    when it holds just what `write_trajectory` writes. The new trajectory is written beside it and swapped in
+    whole (`atomic_directory`): no frame of the old one stays beside the new, and a failed write keeps the old."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
@@ -108,7 +107,8 @@ def import_bag(bag: str | Path, out_folder: str | Path, image_topic: str, odom_t
     if not frames:
         raise DatasetError(bag, f"no samples at {rate_hz} Hz; the bag is too short or a topic never publishes")
     poses = np.array(poses)
-    if check_output(traj_dir, force, what="trajectory folder", ours=is_trajectory_folder):  # again: the read took a while
-        shutil.rmtree(traj_dir)
-    return write_trajectory(out_folder, traj_dir.name, np.stack(frames), poses[:, :2], poses[:, 2],
-                            np.stack(depths) if depth_topic else None, f"rosbag {depth_topic}" if depth_topic else "")
+    replace = check_output(traj_dir, force, what="trajectory folder", ours=is_trajectory_folder)  # again: the read took a while
+    with atomic_directory(traj_dir, replace) as new:
+        write_trajectory(new.parent, new.name, np.stack(frames), poses[:, :2], poses[:, 2],
+                         np.stack(depths) if depth_topic else None, f"rosbag {depth_topic}" if depth_topic else "")
+    return traj_dir

@@ -14,7 +14,8 @@ datasets:
     weight: 2.0                          # ours: times per epoch this dataset is seen (default 1)
 ```
 
-becomes `DatasetSpec`s via `dataset_specs(block, data_config)`. The data config YAML has one block per dataset
+becomes `DatasetSpec`s via `read_datasets(block)` (the project's one config reader, `dcling_jax.config_reader`)
+and `with_spacing(specs, data_config)`. The data config YAML has one block per dataset
 with `metric_waypoint_spacing` (metres per frame) and a top-level `action_stats: {min: [x, y], max: [x, y]}` for
 the (dx, dy) waypoint deltas.
 """
@@ -27,7 +28,9 @@ from pathlib import Path
 import yaml
 
 from dcling_jax.actions import ActionStats
+from dcling_jax.config_reader import read_entries
 from dcling_jax.data.format import DatasetError
+
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
@@ -72,15 +75,19 @@ def load_data_config(path: str | Path) -> DataConfig:
 
 @dataclasses.dataclass(frozen=True)
 class DatasetSpec:
-    """One dataset of a run. `metric_waypoint_spacing` is metres per frame (from the data config);
-    `waypoint_spacing` is in frames; `weight` is how many times per epoch the dataset is seen on average
-    (all 1: every sample exactly once per epoch, the reference's concatenation)."""
+    """One dataset of a run: a nomad.yaml `datasets:` entry, whose key is the name. `train` / `test` are split
+    folders holding `traj_names.txt` (None: the dataset has no such split; one without `train` is evaluated
+    only). `metric_waypoint_spacing` is metres per frame (None: taken from the run's data config, `with_spacing`);
+    `waypoint_spacing` is in frames; `end_slack` the frames dropped at the end of each trajectory; `weight` how
+    many times per epoch the dataset is seen on average (all 1: every sample exactly once per epoch, the
+    reference's concatenation). `goals_per_obs` and `negative_mining` are accepted and unused, as in the
+    reference (negatives come from goal offset 0)."""
 
     name: str
     data_folder: str
-    train_split: str | None = None
-    test_split: str | None = None
-    metric_waypoint_spacing: float = 1.0
+    train: str | None = None
+    test: str | None = None
+    metric_waypoint_spacing: float | None = None
     end_slack: int = 0
     waypoint_spacing: int = 1
     goals_per_obs: int = 1
@@ -90,35 +97,39 @@ class DatasetSpec:
     def __post_init__(self):
         if self.waypoint_spacing < 1 or self.end_slack < 0:
             raise DatasetError(f"datasets.{self.name}", "waypoint_spacing must be >= 1 and end_slack >= 0")
-        if not self.weight > 0 or not self.metric_waypoint_spacing > 0:
+        spacing = self.metric_waypoint_spacing
+        if not self.weight > 0 or (spacing is not None and not spacing > 0):
             raise DatasetError(f"datasets.{self.name}", "weight and metric_waypoint_spacing must be positive")
 
     def split_folder(self, split: str) -> str:
         """The split folder for 'train' or 'test'; raises if the spec has none."""
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
-        folder = self.train_split if split == "train" else self.test_split
+        folder = self.train if split == "train" else self.test
         if folder is None:
             raise DatasetError(f"datasets.{self.name}", f"no {split!r} split folder; set `{split}:` in its config")
         return folder
 
+    def metres_per_unit(self) -> float:
+        """Metres per waypoint step (`metric_waypoint_spacing * waypoint_spacing`), the unit of the labels."""
+        if self.metric_waypoint_spacing is None:
+            raise DatasetError(f"datasets.{self.name}", "no metric_waypoint_spacing in its block or in the data config")
+        return self.metric_waypoint_spacing * self.waypoint_spacing
 
-_YAML_KEYS = {"train": "train_split", "test": "test_split"}
+
+def read_datasets(datasets, where: str = "datasets") -> list[DatasetSpec]:
+    """A nomad.yaml `datasets:` mapping -> DatasetSpecs, in its order (the keys are the names)."""
+    return list(read_entries(DatasetSpec, datasets, where).values())
 
 
-def dataset_specs(datasets: dict, data_config: DataConfig | None = None) -> list[DatasetSpec]:
-    """A nomad.yaml `datasets:` mapping -> DatasetSpecs, in its order. `metric_waypoint_spacing` comes from the
-    dataset's own block if given, else from `data_config`; a dataset found in neither is an error."""
-    fields = {f.name for f in dataclasses.fields(DatasetSpec)}
-    specs = []
-    for name, block in datasets.items():
-        values = {_YAML_KEYS.get(k, k): v for k, v in dict(block).items()}
-        unknown = sorted(set(values) - fields)
-        if unknown:
-            raise DatasetError(f"datasets.{name}", f"unknown keys {unknown}; valid keys are {sorted(fields - {'name'})}")
-        if "metric_waypoint_spacing" not in values:
-            if data_config is None or name not in data_config.metric_waypoint_spacing:
-                raise DatasetError(f"datasets.{name}", "no metric_waypoint_spacing in its block or in the data config")
-            values["metric_waypoint_spacing"] = data_config.metric_waypoint_spacing[name]
-        specs.append(DatasetSpec(name=name, **values))
-    return specs
+def with_spacing(specs: list[DatasetSpec], data_config: DataConfig | None) -> list[DatasetSpec]:
+    """The specs, each without its own `metric_waypoint_spacing` given the one of `data_config`; a dataset
+    found in neither is an error."""
+    out = []
+    for spec in specs:
+        if spec.metric_waypoint_spacing is None:
+            if data_config is None or spec.name not in data_config.metric_waypoint_spacing:
+                raise DatasetError(f"datasets.{spec.name}", "no metric_waypoint_spacing in its block or in the data config")
+            spec = dataclasses.replace(spec, metric_waypoint_spacing=data_config.metric_waypoint_spacing[spec.name])
+        out.append(spec)
+    return out

@@ -75,6 +75,7 @@ class SplitIndex:
 
 def build_index(spec: DatasetSpec, split: str, config: SampleConfig) -> SplitIndex:
     """Read traj_names.txt and every traj_data.pkl of the split and list its samples."""
+    spec.metres_per_unit()  # a dataset without its metric spacing is refused before any file is read
     split_folder = spec.split_folder(split)
     names = fmt.read_split(split_folder)
     if not names:
@@ -105,13 +106,13 @@ def to_local(points: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray:
 
 
 def compute_actions(traj: Trajectory, t: int, goal_time: int, len_traj_pred: int, waypoint_spacing: int,
-                    metric_waypoint_spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Waypoint labels float32 (len_traj_pred, 2) and goal_pos float32 (2,), in units of metric_waypoint_spacing * ws."""
+                    metres_per_unit: float) -> tuple[np.ndarray, np.ndarray]:
+    """Waypoint labels float32 (len_traj_pred, 2) and goal_pos float32 (2,), in units of metric_waypoint_spacing * ws
+    (`metres_per_unit`)."""
     times = np.arange(t, t + len_traj_pred * waypoint_spacing + 1, waypoint_spacing)
     waypoints = to_local(traj.positions[times], traj.positions[t], traj.yaw[t])
     goal_pos = to_local(traj.positions[min(goal_time, len(traj.positions) - 1)], traj.positions[t], traj.yaw[t])
-    scale = metric_waypoint_spacing * waypoint_spacing
-    return (waypoints[1:] / scale).astype(np.float32), (goal_pos / scale).astype(np.float32)
+    return (waypoints[1:] / metres_per_unit).astype(np.float32), (goal_pos / metres_per_unit).astype(np.float32)
 
 
 def draw_goal(index: SplitIndex, row: int, rng: np.random.Generator, config: SampleConfig) -> tuple[int, int, int, bool]:
@@ -144,7 +145,7 @@ def make_sample(index: SplitIndex, row: int, rng: np.random.Generator, config: S
     folder = Path(traj.folder)
     obs = np.stack([load_frame(fmt.frame_path(folder, i), config.image_size) for i in context])
     goal_image = load_frame(fmt.frame_path(Path(index.trajectories[goal_k].folder), goal_time), config.image_size)
-    actions, goal_pos = compute_actions(traj, t, goal_time, config.len_traj_pred, ws, index.spec.metric_waypoint_spacing)
+    actions, goal_pos = compute_actions(traj, t, goal_time, config.len_traj_pred, ws, index.spec.metres_per_unit())
     action_mask = config.min_action_distance < distance < config.max_action_distance and not negative
     sample = {
         "obs_frames": obs,

@@ -115,7 +115,7 @@ def draw_sequences(
         if count == num_sequences:
             break
     if count == 0:
-        raise DatasetError(spec.test_split, f"dataset {spec.name}: the test split has no positive, action-masked sample")
+        raise DatasetError(spec.test, f"dataset {spec.name}: the test split has no positive, action-masked sample")
     if count < num_sequences:
         log.warning("dataset %s: only %d positive test sequences (asked for %d)", spec.name, count, num_sequences)
     arrays = {k: np.concatenate(v) for k, v in kept.items()}
@@ -132,7 +132,7 @@ def draw_sequences(
         goal_image=arrays["goal_image"],
         obs_depth=arrays.get("obs_depth"),
         labels=arrays["actions"],
-        metres_per_unit=spec.metric_waypoint_spacing * spec.waypoint_spacing,
+        metres_per_unit=spec.metres_per_unit(),
         frames=frames,
         annotations=annotations,
     )
@@ -331,7 +331,7 @@ def benchmark_specs(path: str | Path) -> list[DatasetSpec]:
     (`<name>/` and `splits/test/`, the layout `dcling sim generate` writes)."""
     import yaml
 
-    from dcling_jax.data.config import dataset_specs, load_data_config
+    from dcling_jax.data.config import load_data_config, read_datasets, with_spacing
 
     path = Path(path)
     try:
@@ -342,17 +342,17 @@ def benchmark_specs(path: str | Path) -> list[DatasetSpec]:
         raise DatasetError(path, "expected a mapping with `datasets:` or a data_config.yaml")
     if "datasets" in raw:
         data_config = load_data_config(raw["data_config"]) if raw.get("data_config") else None
-        specs = dataset_specs(raw["datasets"], data_config)
+        specs = with_spacing(read_datasets(raw["datasets"]), data_config)
     else:
         data_config = load_data_config(path)
         specs = [
-            DatasetSpec(name, str(path.parent / name), test_split=str(path.parent / "splits" / "test"), metric_waypoint_spacing=spacing)
+            DatasetSpec(name, str(path.parent / name), test=str(path.parent / "splits" / "test"), metric_waypoint_spacing=spacing)
             for name, spacing in data_config.metric_waypoint_spacing.items()
         ]
         missing = [s.data_folder for s in specs if not Path(s.data_folder).is_dir()]
         if missing:
             raise DatasetError(path, f"a data_config.yaml needs its datasets beside it; missing folders {missing}")
-    specs = [s for s in specs if s.test_split is not None]
+    specs = [s for s in specs if s.test is not None]
     if not specs:
         raise DatasetError(path, "no dataset has a `test` split; add `test:` folders to evaluate on")
     return specs

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from dcling_jax.config_reader import read
+
 
 @dataclasses.dataclass(frozen=True)
 class NomadConfig:
@@ -37,12 +39,8 @@ class NomadConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "NomadConfig":
-        fields = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - fields)
-        if unknown:
-            raise ValueError(f"unknown model config keys {unknown}; valid keys are {sorted(fields)}")
-        tuples = {k: tuple(v) for k, v in values.items() if k in ("down_dims", "image_size")}
-        return cls(**{**values, **tuples})
+        """The config of a mapping (as `to_dict` writes, or stored beside a checkpoint), every key checked."""
+        return read(cls, values, "model")
 
 
 MODEL_PRESETS = {

@@ -10,24 +10,22 @@ their keys there, e.g. NoMaD's `pos_enc`, which the model recomputes but a conve
 Writing is atomic: the checkpoint is built in a temporary sibling directory and renamed into place, so a
 failure never leaves a partial directory behind. An existing output is replaced only by the rule of
 `errors.check_output`: with `force`, and only when it is a folder exactly as `save_model` leaves it
-(`is_saved_model`); a folder of the user's is never removed. `atomic_file` is the same for the commands whose
-output is one file (`dcling export-torch`, `dcling export`; `check_output(..., file=True)` decides first).
+(`is_saved_model`); a folder of the user's is never removed. The writing is `errors.atomic_directory`;
+`errors.atomic_file` is the same for the commands whose output is one file (`dcling export-torch`, `dcling
+export`; `check_output(..., file=True)` decides first).
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from dcling_jax.errors import UserError, check_output
+from dcling_jax.errors import UserError, atomic_directory, check_output
 from dcling_jax.models.config import NomadConfig
 
 META_FILE = "model.json"
@@ -88,47 +86,6 @@ def is_saved_model(path: str | Path) -> bool:
 def check_model_output(out_dir: str | Path, force: bool) -> bool:
     """`check_output` for a model checkpoint: True if `out_dir` is one `save_model` wrote and will be replaced."""
     return check_output(out_dir, force, what="model checkpoint", ours=is_saved_model)
-
-
-@contextlib.contextmanager
-def atomic_directory(out_dir: str | Path, replace: bool = False):
-    """Yield a temporary folder that becomes `out_dir` only if the block succeeds.
-
-    `replace` is what `check_output` decided: the existing `out_dir` is moved aside, the new one renamed into
-    place, and the old one removed only then (put back if the rename fails). Without it `out_dir` must be new
-    or an empty folder; the final rename fails, removing nothing, on anything else."""
-    out_dir = Path(out_dir).absolute()
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    holder = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
-        new, old = holder / "new", holder / "old"
-        new.mkdir()
-        yield new
-        if replace:
-            out_dir.rename(old)
-            try:
-                new.rename(out_dir)
-            except BaseException:
-                old.rename(out_dir)
-                raise
-        else:
-            new.rename(out_dir)
-    finally:
-        shutil.rmtree(holder)
-
-
-@contextlib.contextmanager
-def atomic_file(path: str | Path):
-    """Yield a temporary file path that becomes `path` only if the block succeeds; a file at `path` is
-    replaced, so decide that first with `errors.check_output(..., file=True)`."""
-    path = Path(path).absolute()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    holder = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
-    try:
-        yield holder / "new"
-        (holder / "new").replace(path)
-    finally:
-        shutil.rmtree(holder)
 
 
 def save_model(

@@ -72,7 +72,7 @@ def is_exported_policy(path: str | Path) -> bool:
 def save_exported(path: str | Path, exported: jax_export.Exported) -> Path:
     """Write `MAGIC` and the serialised function to `path` (atomically); whether an existing `path` may be
     replaced is the caller's decision (`errors.check_output`)."""
-    from dcling_jax.models.store import atomic_file
+    from dcling_jax.errors import atomic_file
 
     with atomic_file(path) as tmp:
         tmp.write_bytes(MAGIC + exported.serialize())

@@ -6,8 +6,9 @@ num_diffusion_iters, ...), which may be given at the top level as in nomad.yaml 
 mapping; both end up in `TrainConfig.model` (giving one key in both places with different values is an
 error). `model:` may instead name a preset (`MODEL_PRESETS`: nomad, small, tiny), whose keys the top-level ones
 then change. The method may be left to the command line (`load_config(..., method=)`, `dcling train --method`):
-one file describes a protocol at one scale, for every method. Every value is checked against its field's type; an unknown or misspelt key anywhere is an error that
-names the key and the closest valid one. PyYAML reads `1e-4` (no dot) as a string; float fields accept it.
+one file describes a protocol at one scale, for every method. The project's one config reader
+(`dcling_jax.config_reader`) checks every value against its field's type; an unknown or misspelt key anywhere is
+an error that names the key and the closest valid one.
 
 Units and conventions:
 - `batch_size` is the global batch: all devices and all hosts together.
@@ -28,23 +29,19 @@ Units and conventions:
 - `data_config`: a `data_config.yaml` (metric waypoint spacing per dataset name, `action_stats`), as the
   reference's and as the simulator writes; without it every dataset gives its `metric_waypoint_spacing` and the
   reference's action statistics are used.
+- `dist_head_init` (`DistHeadInit`) applies only to a run that starts from random weights (no `--init`).
 - Paths are used as written; relative paths are relative to the working directory.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import types
-import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import yaml
-
 from dcling_jax.actions import ActionStats
-from dcling_jax.data.config import DatasetSpec, dataset_specs, load_data_config
-from dcling_jax.errors import UserError
+from dcling_jax.config_reader import ConfigError, apply_override, check_choice, expect_mapping, read, read_yaml
+from dcling_jax.data.config import DatasetSpec, load_data_config, with_spacing
 from dcling_jax.methods import METHODS
 from dcling_jax.models.config import MODEL_PRESETS, NomadConfig
 
@@ -75,38 +72,12 @@ NOMAD_KEYS_NOT_USED = {
 }
 
 
-class ConfigError(UserError, ValueError):
-    """A config file or mapping that cannot be used as it is; the message names the key and the fix."""
-
-
 @dataclasses.dataclass(frozen=True)
 class DistCatConfig:
     """A range of temporal distances (in frames), as nomad.yaml's `distance:` and `action:` mappings."""
 
     min_dist_cat: int
     max_dist_cat: int
-
-
-@dataclasses.dataclass(frozen=True)
-class DatasetConfig:
-    """One dataset in the public format; keys as nomad.yaml's `datasets:` entries and `data_config.yaml`.
-
-    `train` / `test` are split folders holding `traj_names.txt` (None: the dataset has no such split).
-    `end_slack`: frames dropped at the end of each trajectory. `waypoint_spacing`: frames between waypoints.
-    `metric_waypoint_spacing`: metres per frame, the unit of normalised waypoints (None: taken from the run's
-    `data_config` file). `weight`: how many times per epoch the dataset is seen on average. This is the YAML
-    form of `dcling_jax.data.config.DatasetSpec`; `TrainConfig.dataset_specs()` converts it.
-    """
-
-    data_folder: str
-    train: str | None = None
-    test: str | None = None
-    metric_waypoint_spacing: float | None = None
-    end_slack: int = 0
-    goals_per_obs: int = 1
-    negative_mining: bool = True
-    waypoint_spacing: int = 1
-    weight: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,11 +89,26 @@ class CheckpointConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class DistHeadInit:
+    """Biases of a freshly initialised distance head (pre-training from scratch; not a public key): every hidden
+    ReLU unit's `hidden_bias` and the output's `output_bias` (frames). NoMaD's small head (128 -> 32 -> 8 -> 1 in
+    the small preset) started with zero biases loses all its 8-unit layer's units within the first ~150 steps,
+    before the encoder carries the goal, and then predicts a constant for good (BENCHMARKS.md, the distance head).
+    Hidden biases well above the pre-activations' spread (about 0.2) keep the units alive while the goal encoder
+    alone learns the distance (3.0: as fast as a linear head); the output bias at the labels' middle spares the
+    head the climb from 0. In the whole small model at alpha 0.1 that is not enough yet: half the 8 units died
+    by step 500 all the same, and the context carried no goal."""
+
+    hidden_bias: float
+    output_bias: float
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """A training run. Defaults are the paper's fine-tuning settings where it gives them, else nomad.yaml's."""
 
     method: str
-    datasets: dict[str, DatasetConfig]
+    datasets: dict[str, DatasetSpec]  # the entry's key is the dataset's name
     data_config: str | None = None
     run_name: str = ""
     seed: int = 0
@@ -155,11 +141,12 @@ class TrainConfig:
     eval_fraction: float = 0.25
     eval_max_batches: int | None = None
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
+    dist_head_init: DistHeadInit | None = None  # None: the model's own initialisation
 
     def __post_init__(self):
-        _check_choice("method", self.method, tuple(METHODS))
-        _check_choice("optimizer", self.optimizer, OPTIMIZERS)
-        _check_choice("scheduler", self.scheduler, SCHEDULERS)
+        check_choice("method", self.method, tuple(METHODS))
+        check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        check_choice("scheduler", self.scheduler, SCHEDULERS)
         if not self.datasets:
             raise ConfigError("datasets: give at least one dataset")
         if not any(d.train for d in self.datasets.values()):
@@ -222,11 +209,8 @@ class TrainConfig:
         return self.eval_freq * steps_per_epoch
 
     def dataset_specs(self) -> list[DatasetSpec]:
-        """The datasets as `dcling_jax.data.config.DatasetSpec`s, in config order (metric spacing from `data_config`)."""
-        blocks = {
-            name: {k: v for k, v in dataclasses.asdict(d).items() if v is not None} for name, d in self.datasets.items()
-        }
-        return dataset_specs(blocks, load_data_config(self.data_config) if self.data_config else None)
+        """The datasets in config order, each with its metric spacing (from `data_config` where not given)."""
+        return with_spacing(list(self.datasets.values()), load_data_config(self.data_config) if self.data_config else None)
 
     def action_stats(self) -> ActionStats:
         """Bounds of the waypoint deltas: `data_config`'s `action_stats`, else the reference's."""
@@ -240,36 +224,28 @@ class TrainConfig:
 def load_config(path: str | Path, overrides: Sequence[str] = (), method: str | None = None) -> TrainConfig:
     """Read a YAML config. Each override is `dotted.key=value`, the value read as YAML (`max_steps=2`). `method`
     (the command line's `--method`) sets the method, which one protocol file per scale leaves open."""
-    path = Path(path)
+    raw = read_yaml(path)
     try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f"{path}: cannot read the config: {err}") from None
-    if raw is None:
-        raw = {}
-    try:
-        raw = _route_model_keys(_expect_mapping(raw, ""))
+        raw = _route_model_keys(raw)
         for override in overrides:
-            _apply_override(raw, override)
+            apply_override(raw, override, prefix={key: "model" for key in MODEL_KEYS})
         if method is not None:
             raw["method"] = method
         if "method" not in raw:
             raise ConfigError(f"the config names no method; pass one (--method), one of {list(METHODS)}")
-        return _build(TrainConfig, raw, "")
+        return _read(raw)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
 
 
 def config_from_dict(values: Mapping) -> TrainConfig:
     """A config from a mapping, for example `TrainConfig.to_dict()` stored beside a checkpoint."""
-    return _build(TrainConfig, _route_model_keys(_expect_mapping(values, "")), "")
+    return _read(_route_model_keys(expect_mapping(values, "")))
 
 
-def _check_choice(key: str, value: str, choices: Sequence[str]) -> None:
-    if value not in choices:
-        close = difflib.get_close_matches(value, choices, n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
-        raise ConfigError(f"{key}: '{value}' is not one of {list(choices)}{hint}")
+def _read(raw: Mapping) -> TrainConfig:
+    retired = {k: f"{why} (a nomad.yaml key)" for k, why in NOMAD_KEYS_NOT_USED.items()}
+    return read(TrainConfig, raw, extra_keys=MODEL_KEYS, retired=retired)
 
 
 def _field_names(cls) -> list[str]:
@@ -286,12 +262,9 @@ def _route_model_keys(raw: Mapping) -> dict:
     model = raw.pop("model", {}) or {}
     preset = isinstance(model, str)
     if preset:
-        if model not in MODEL_PRESETS:
-            close = difflib.get_close_matches(model, list(MODEL_PRESETS), n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-            raise ConfigError(f"model: '{model}' is not a preset ({list(MODEL_PRESETS)}) or a mapping{hint}")
+        check_choice("model", model, list(MODEL_PRESETS))
         model = MODEL_PRESETS[model].to_dict()
-    model = dict(_expect_mapping(model, "model"))
+    model = dict(expect_mapping(model, "model"))
     for key in MODEL_KEYS:
         if key in raw:
             value = raw.pop(key)
@@ -304,108 +277,3 @@ def _route_model_keys(raw: Mapping) -> dict:
     return raw
 
 
-def _apply_override(raw: dict, override: str) -> None:
-    key, sep, text = override.partition("=")
-    if not sep or not key:
-        raise ConfigError(f"override '{override}' is not of the form key=value")
-    parts = key.strip().split(".")
-    if parts[0] in MODEL_KEYS:
-        parts = ["model", *parts]
-    target = raw
-    for part in parts[:-1]:
-        child = target.get(part)
-        if child is None:
-            child = target[part] = {}
-        if not isinstance(child, dict):
-            raise ConfigError(f"override '{override}': '{part}' is not a mapping")
-        target = child
-    try:
-        target[parts[-1]] = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(f"override '{override}': the value is not valid YAML: {err}") from None
-
-
-def _join(where: str, key: str) -> str:
-    return f"{where}.{key}" if where else key
-
-
-def _expect_mapping(value, where: str) -> Mapping:
-    if not isinstance(value, Mapping):
-        raise ConfigError(f"{where or 'the config'}: expected a mapping, got {type(value).__name__} {value!r}")
-    return value
-
-
-def _unknown_key(key, valid: Sequence[str], where: str) -> ConfigError:
-    name = _join(where, str(key))
-    if not where and key in NOMAD_KEYS_NOT_USED:
-        return ConfigError(f"key '{name}' (from nomad.yaml) is not used here: {NOMAD_KEYS_NOT_USED[key]}; remove it")
-    close = difflib.get_close_matches(str(key), valid, n=1)
-    hint = f"did you mean '{_join(where, close[0])}'?" if close else f"valid keys are {sorted(valid)}"
-    return ConfigError(f"unknown key '{name}'; {hint}")
-
-
-def _build(cls, values: Mapping, where: str):
-    values = _expect_mapping(values, where)
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    valid = list(fields) + list(MODEL_KEYS) if cls is TrainConfig else list(fields)
-    kwargs = {}
-    for key, value in values.items():
-        if key not in fields:
-            raise _unknown_key(key, valid, where)
-        kwargs[key] = _coerce(hints[key], value, _join(where, key))
-    missing = [
-        name
-        for name, f in fields.items()
-        if name not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-    ]
-    if missing:
-        raise ConfigError(f"{where or 'the config'}: missing required key(s) {missing}")
-    try:
-        return cls(**kwargs)
-    except ConfigError as err:
-        raise ConfigError(f"{where}: {err}" if where else str(err)) from None
-
-
-def _coerce(tp, value, where: str):
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _coerce(inner, value, where)
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, where)
-    if origin is dict:
-        return {str(k): _coerce(args[1], v, _join(where, str(k))) for k, v in _expect_mapping(value, where).items()}
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{where}: expected a list of {len(args)} values, got {value!r}")
-        return tuple(_coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if tp is int:
-        integral = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
-        if isinstance(value, bool) or not integral:
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
-        return int(value)
-    if tp is float:
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
-        return value
-    raise TypeError(f"{where}: no rule to read a value of type {tp}")

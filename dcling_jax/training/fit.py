@@ -20,6 +20,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import yaml
+from flax import traverse_util
 
 from dcling_jax.data.format import ensure_valid
 from dcling_jax.data.loader import make_loader
@@ -27,7 +28,7 @@ from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.errors import UserError
 from dcling_jax.methods import get_method
 from dcling_jax.training.checkpoint import Checkpointer, saved_steps
-from dcling_jax.training.config import TrainConfig
+from dcling_jax.training.config import DistHeadInit, TrainConfig
 from dcling_jax.training.distributed import DataParallel, wait_for_all_processes
 from dcling_jax.training.validation import (
     evaluate,
@@ -63,6 +64,18 @@ class FitResult:
     metrics: dict
 
 
+def _init_distance_head(params: dict, prefix: tuple[str, ...], init: DistHeadInit) -> dict:
+    """`params` with the distance head's biases set by `init`: its hidden layers' to `hidden_bias`, the output's
+    to `output_bias`."""
+    flat = traverse_util.flatten_dict(params)
+    head = prefix + ("dist_pred_net",)
+    layers = sorted({k[len(head)] for k in flat if k[: len(head)] == head})
+    for layer in layers:
+        bias = flat[head + (layer, "bias")]
+        flat[head + (layer, "bias")] = np.full_like(bias, init.output_bias if layer == layers[-1] else init.hidden_bias)
+    return traverse_util.unflatten_dict(flat)
+
+
 def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = None) -> FitResult:
     """Train `config.method` in `workdir`; `nomad_params` initialise it from a pre-trained NoMaD."""
     workdir = Path(workdir)
@@ -72,8 +85,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
     specs = config.dataset_specs()
     lead = jax.process_index() == 0
     for spec in specs:
-        for split in ("train", "test"):
-            folder = spec.train_split if split == "train" else spec.test_split
+        for folder in (spec.train, spec.test):
             if folder is not None:
                 ensure_valid(spec.data_folder, folder, require_depth=method.needs_depth)
 
@@ -92,7 +104,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
         shard_index=jax.process_index(),
         shard_count=jax.process_count(),
     )
-    train_specs = [s for s in specs if s.train_split is not None]
+    train_specs = [s for s in specs if s.train is not None]
     train_loader = make_loader(
         train_specs, "train", local_batch, config.seed, worker_count=config.num_workers, **loader_args
     )
@@ -104,6 +116,8 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
     schedule = ddpm_schedule(model_config.num_diffusion_iters)
     # An RBG key: initialisation compiles about twice as fast as with threefry, and is as deterministic.
     params = method.init(model_config, jax.random.key(config.seed, impl="rbg"), nomad_params)
+    if config.dist_head_init is not None and nomad_params is None:
+        params = _init_distance_head(params, method.nomad_prefix, config.dist_head_init)
     frozen, trainable = method.split(params)
     method.log_parameter_counts(frozen, trainable)
     state = TrainState.create(trainable, tx, config.seed)
@@ -126,7 +140,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
     test_sets = [
         (spec, make_loader([spec], "test", local_batch, config.seed, shuffle=True, **loader_args))
         for spec in specs
-        if spec.test_split is not None
+        if spec.test is not None
     ]
     eval_interval = config.eval_interval_steps(steps_per_epoch)
 
@@ -227,7 +241,7 @@ def _evaluate(writer, eval_batch, state, frozen, method, test_sets, step, config
         if config.eval_max_batches is not None:
             n = min(n, config.eval_max_batches)
         batches = (parallel.shard_batch(b) for b in itertools.islice(iter(loader), n))
-        metres_per_unit = spec.metric_waypoint_spacing * spec.waypoint_spacing
+        metres_per_unit = spec.metres_per_unit()
         results = evaluate(eval_batch, params, batches, key, metres_per_unit)
         writer.scalars(step, results, prefix=f"eval/{spec.name}")
         if jax.process_index() == 0:

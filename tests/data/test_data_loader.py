@@ -125,4 +125,4 @@ def test_weights_set_the_mixing_proportions(specs):
 def test_dataset_without_samples_is_an_error(tmp_path):
     data, splits = write_synthetic_dataset(tmp_path, length=10)
     with pytest.raises(ValueError, match="no samples"):
-        make_loader([DatasetSpec("tiny", str(data), str(splits / "train"))], "train", 2, seed=0)
+        make_loader([DatasetSpec("tiny", str(data), str(splits / "train"), metric_waypoint_spacing=0.25)], "train", 2, seed=0)

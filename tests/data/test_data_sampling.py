@@ -119,7 +119,7 @@ def test_invalid_depth_reads_zero(tmp_path):
     depth[0, 6:, :8] = 0.0
     fmt.write_trajectory(tmp_path / "d", "t", np.zeros((2, 12, 16, 3), np.uint8), np.zeros((2, 2)), np.zeros(2), depth, "test")
     fmt.write_split(tmp_path / "s", ["t"])
-    index = build_index(DatasetSpec("d", str(tmp_path / "d"), str(tmp_path / "s")), "train", SampleConfig(context_size=0, len_traj_pred=1))
+    index = build_index(DatasetSpec("d", str(tmp_path / "d"), str(tmp_path / "s"), metric_waypoint_spacing=0.25), "train", SampleConfig(context_size=0, len_traj_pred=1))
     from dcling_jax.data.sampling import load_depth
 
     out = load_depth(index.trajectories[0], 0, SampleConfig(image_size=(16, 12), max_depth_m=6.0))
@@ -130,7 +130,7 @@ def test_invalid_depth_reads_zero(tmp_path):
 def test_depth_requested_on_dataset_without_depth_names_it(tmp_path):
     data, splits = write_synthetic_dataset(tmp_path, with_depth=False)
     with pytest.raises(fmt.DatasetError, match="straight.*has no depth"):
-        build_index(DatasetSpec("plain", str(data), str(splits / "train")), "train", SampleConfig(with_depth=True))
+        build_index(DatasetSpec("plain", str(data), str(splits / "train"), metric_waypoint_spacing=0.25), "train", SampleConfig(with_depth=True))
 
 
 @pytest.mark.parametrize("width,height", [(200, 120), (100, 120), (170, 160), (160, 120)])

@@ -87,7 +87,7 @@ def test_predictions_are_batched_deterministic_and_scored(tiny_policy, dataset):
 def test_cli_prints_the_table_and_writes_json(tiny_policy, dataset, tmp_path, capsys):
     ckpt = save_model(tmp_path / "ckpt", jax.tree.map(np.asarray, tiny_policy.params), ModelMeta("nomad", TINY, NOMAD_ACTION_STATS.to_dict(), {}))
     data = tmp_path / "data.yaml"
-    block = {"data_folder": dataset.data_folder, "train": dataset.train_split, "test": dataset.test_split,
+    block = {"data_folder": dataset.data_folder, "train": dataset.train, "test": dataset.test,
              "metric_waypoint_spacing": SPACING_M}
     data.write_text(yaml.safe_dump({"datasets": {"synthetic": block, "train_only": {**block, "test": None}}}))
     out = tmp_path / "results.json"
@@ -131,7 +131,7 @@ def test_straight_line_baseline_and_annotated_subsets_are_scored():
 def test_sequences_carry_their_frames_and_the_datasets_annotations(dataset):
     from dcling_jax.data.format import read_split, read_traj_data, write_frame_annotations
 
-    names = read_split(dataset.test_split)
+    names = read_split(dataset.test)
     lengths = {name: len(read_traj_data(f"{dataset.data_folder}/{name}")[0]) for name in names}
     args = {"context_size": 3, "len_traj_pred": 8, "image_size": (32, 32)}
     try:

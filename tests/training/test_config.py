@@ -8,10 +8,10 @@ import pytest
 import yaml
 
 from dcling_jax.data.config import DatasetSpec
+from dcling_jax.data.format import DatasetError
 from dcling_jax.models.config import MODEL_PRESETS, NomadConfig
 from dcling_jax.training.config import (
     ConfigError,
-    DatasetConfig,
     TrainConfig,
     config_from_dict,
     load_config,
@@ -75,7 +75,7 @@ def test_a_model_preset_can_be_changed_by_keys_beside_it(tmp_path):
     assert config.model == dataclasses.replace(MODEL_PRESETS["small"], image_size=(96, 96))
     path = _write(tmp_path, yaml.safe_dump(_minimal(model="tiny")))
     assert load_config(path, ["encoding_size=32"]).model.encoding_size == 32
-    with pytest.raises(ConfigError, match="'smal' is not a preset.*did you mean 'small'"):
+    with pytest.raises(ConfigError, match="model: 'smal' is not one of.*did you mean 'small'"):
         config_from_dict(_minimal(model="smal"))
 
 
@@ -114,6 +114,8 @@ def test_wrong_values_and_types_name_the_key():
         (_minimal(scheduler="cyclic"), "scheduler: 'cyclic' is not one of"),
         ({"method": "dcling", "datasets": {"r": {"data_folder": "x", "test": "t"}}}, "nothing to train on"),
         ({"method": "dcling"}, "missing required key"),
+        (_minimal(dist_head_init={"hidden": 3.0, "output_bias": 10.0}), "did you mean 'dist_head_init.hidden_bias'"),
+        (_minimal(dist_head_init={"hidden_bias": 3.0}), r"dist_head_init: missing required key\(s\) \['output_bias'\]"),
     ]
     for values, message in cases:
         with pytest.raises(ConfigError, match=message):
@@ -164,25 +166,29 @@ def test_schedule_and_eval_intervals_are_counted_in_steps():
         config.schedule_steps(0)
 
 
-def test_dataset_entries_become_the_data_rooms_dataset_specs(tmp_path):
-    spec_fields = {f.name for f in dataclasses.fields(DatasetSpec)} - {"name"}
-    config_fields = {f.name for f in dataclasses.fields(DatasetConfig)}
-    assert {"train_split" if k == "train" else "test_split" if k == "test" else k for k in config_fields} == spec_fields
-
+def test_dataset_entries_are_dataset_specs_named_by_their_keys(tmp_path):
     data_config = tmp_path / "data_config.yaml"
     data_config.write_text("go_stanford: {metric_waypoint_spacing: 0.12}\naction_stats: {min: [-1, -2], max: [3, 2]}\n")
     values = _minimal(data_config=str(data_config))
     values["datasets"]["go_stanford"] = {"data_folder": "g", "train": "gt", "end_slack": 2, "weight": 2.0}
     config = config_from_dict(values)
+    assert config.datasets["go_stanford"] == DatasetSpec("go_stanford", "g", "gt", end_slack=2, weight=2.0)
     recon, go = config.dataset_specs()
-    assert (recon.name, recon.train_split, recon.metric_waypoint_spacing) == ("recon", "splits/train", 0.25)
-    assert (go.name, go.test_split, go.metric_waypoint_spacing, go.end_slack, go.weight) == ("go_stanford", None, 0.12, 2, 2.0)
+    assert (recon.name, recon.train, recon.metric_waypoint_spacing) == ("recon", "splits/train", 0.25)
+    assert (go.name, go.test, go.metric_waypoint_spacing, go.end_slack, go.weight) == ("go_stanford", None, 0.12, 2, 2.0)
+    assert config_from_dict(config.to_dict()) == config
+    values["datasets"]["go_stanford"]["name"] = "other"
+    with pytest.raises(ConfigError, match="datasets.go_stanford.name: 'other' differs from the entry's key"):
+        config_from_dict(values)
+    del values["datasets"]["go_stanford"]["name"], values["data_config"]
+    with pytest.raises(DatasetError, match="go_stanford.*no metric_waypoint_spacing"):
+        config_from_dict(values).dataset_specs()
     assert config.action_stats().min == (-1.0, -2.0)
     assert config_from_dict(_minimal()).action_stats().max == (5.0, 4.0)
 
 
 def test_a_train_config_can_be_built_directly_and_is_checked():
-    config = TrainConfig(method="nomad_ft", datasets={"r": DatasetConfig(data_folder="x", train="t")})
+    config = TrainConfig(method="nomad_ft", datasets={"r": DatasetSpec("r", data_folder="x", train="t")})
     assert config.lr == 2.5e-5 and config.weight_decay == 0.01
     with pytest.raises(ConfigError, match="final_lr"):
         TrainConfig(method="nomad_ft", datasets=config.datasets, final_lr=1.0)

@@ -21,7 +21,8 @@ from tests.helpers.train_runs import (
 pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
 METHODS = ("nomad_ft", "nomad_ef", "dcling", "dcling_rgb")
-TWO_STEPS = ("max_steps=2", *QUIET)
+# Every run asks for the distance head's bias initialisation, which only a run from random weights applies.
+TWO_STEPS = ("max_steps=2", "dist_head_init.hidden_bias=3.0", "dist_head_init.output_bias=10.0", *QUIET)
 LR = 1e-3  # the tiny configs' lr
 
 
@@ -64,6 +65,10 @@ def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_m
             assert all(np.array_equal(saved["frozen"][k], v) for k, v in pretrained.items()), "frozen NoMaD changed"
     else:
         assert distance > 0.1
+        head = {k.split("dist_pred_net/")[1]: v for k, v in params.items() if "dist_pred_net/" in k and k.endswith("bias")}
+        assert sorted(head) == ["network_0/bias", "network_2/bias", "network_4/bias"]
+        for name, bias in head.items():
+            np.testing.assert_allclose(bias, 10.0 if name == "network_4/bias" else 3.0, atol=3 * LR)
 
 
 def _one_error_line(capsys) -> str:
