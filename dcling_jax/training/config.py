@@ -94,10 +94,9 @@ class DistHeadInit:
     ReLU unit's `hidden_bias` and the output's `output_bias` (frames). NoMaD's small head (128 -> 32 -> 8 -> 1 in
     the small preset) started with zero biases loses all its 8-unit layer's units within the first ~150 steps,
     before the encoder carries the goal, and then predicts a constant for good (BENCHMARKS.md, the distance head).
-    Hidden biases well above the pre-activations' spread (about 0.2) keep the units alive while the goal encoder
-    alone learns the distance (3.0: as fast as a linear head); the output bias at the labels' middle spares the
-    head the climb from 0. In the whole small model at alpha 0.1 that is not enough yet: half the 8 units died
-    by step 500 all the same, and the context carried no goal."""
+    Hidden biases well above the pre-activations' spread (about 0.2) keep the units alive while the features
+    learn (3.0: the goal encoder alone then learns the distance as fast as with a linear head); the output bias at
+    the labels' middle spares the head the climb from 0. What it does in the whole model: BENCHMARKS.md."""
 
     hidden_bias: float
     output_bias: float
