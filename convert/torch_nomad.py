@@ -133,10 +133,19 @@ def _as_array(tensor) -> np.ndarray | None:
 
 
 def _vint_message(path: Path) -> str:
+    """Which whole-model checkpoint this is, as far as the safe reader (`convert.torch_pickle`) can tell."""
+    from convert.torch_pickle import CheckpointReadError, read_model_state_dict
+
+    try:
+        model_class, state = read_model_state_dict(path)
+        found = (f"a ViNT/GNM-style training checkpoint of a {model_class} ({len(state)} state_dict entries, read "
+                 "without running its code)")
+    except CheckpointReadError as err:
+        found = f"a ViNT/GNM-style checkpoint (a dict whose 'model' entry is a pickled module) that the safe reader refuses ({err})"
     return (
-        f"{path}: this looks like a ViNT/GNM-style checkpoint (a dict whose 'model' entry is a pickled module), "
-        "not a NoMaD state_dict. Loading it would execute code from the file, so it is refused. NoMaD's released "
-        "nomad.pth is a plain state_dict; if this is your own training output, save `model.state_dict()` instead."
+        f"{path}: this is {found}, not a NoMaD state_dict. `dcling convert` converts NoMaD only (ViNT and GNM are "
+        "models of dcling_jax, not yet commands); NoMaD's released nomad.pth is a plain state_dict, and for your "
+        "own training output save `model.state_dict()`."
     )
 
 

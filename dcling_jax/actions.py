@@ -85,3 +85,15 @@ def deployment_metres_per_unit(max_v: float = 0.2, frame_rate: float = 4.0) -> f
     """Metres per spacing unit on the robot: the distance covered at max_v (m/s) in one frame (1/frame_rate s).
     Defaults: the public `robot.yaml` (0.2 m/s, 4 Hz), i.e. 0.05 m."""
     return max_v / frame_rate
+
+
+def regressed_actions(raw: jax.Array, learn_angle: bool) -> jax.Array:
+    """ViNT's and GNM's action head output (B, T, 2 or 4) -> actions: the (dx, dy) deltas summed into waypoints
+    and, with angles, the (cos, sin) pair made a unit vector as torch's F.normalize (eps 1e-12), as their public
+    `forward` does in place."""
+    positions = jnp.cumsum(raw[..., :2], axis=-2)
+    if not learn_angle:
+        return positions
+    angles = raw[..., 2:]
+    norm = jnp.sqrt(jnp.sum(jnp.square(angles), axis=-1, keepdims=True))
+    return jnp.concatenate([positions, angles / jnp.maximum(norm, 1e-12)], axis=-1)

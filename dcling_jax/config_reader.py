@@ -38,7 +38,7 @@ def read_yaml(path: str | Path) -> dict:
         raw = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError(f"{path}: cannot read the config: {err}") from None
-    return dict(expect_mapping({} if raw is None else raw, ""))
+    return dict(expect_mapping({} if raw is None else raw, str(path)))
 
 
 def read(cls, values: Mapping, where: str = "", extra_keys: Sequence[str] = (), retired: Mapping[str, str] = {}):

@@ -1,4 +1,4 @@
-"""Parity of the Flax NoMaD with the public PyTorch model: the maximum absolute error of every compared array.
+"""Parity of the Flax NoMaD, ViNT and GNM with the public PyTorch models: the maximum absolute error of every compared array.
 
 Builds the seed-0 reference weights (the rule of tests/reference), writes them with `torch.save`, converts the
 file through the `dcling convert` code path, then runs each section's producer: a function
@@ -8,7 +8,8 @@ Exit status 1 if any array exceeds its tolerance.
 
     python experiments/parity_report.py [--out PARITY.md]
 
-To add a section, add its producer to `SECTIONS` (title -> (module, function)).
+To add a section, add its producer to `SECTIONS` (title -> (module, function)), or to `NFM_SECTIONS` for a
+producer that takes no arguments (it builds the ViNT or GNM weights itself, by the reference rule).
 """
 
 from __future__ import annotations
@@ -33,6 +34,24 @@ SECTIONS = {
     "Training loss and gradients (train_nomad in eval mode; tolerance 1e-4 of each array's largest entry)": (
         "tests.training.test_loss_parity",
         "loss_parity_rows",
+    ),
+}
+NFM_SECTIONS = {  # ViNT and GNM: producers that build their own weights
+    "ViNT forward pass (eval; eval with non-trivial BatchNorm statistics, `bnstats_`)": (
+        "tests.models.test_vint_parity",
+        "vint_parity_rows",
+    ),
+    "ViNT training loss and gradients (the public `_compute_losses` in eval mode; tolerance 1e-4 of each array's largest entry)": (
+        "tests.models.test_vint_parity",
+        "vint_loss_parity_rows",
+    ),
+    "GNM forward pass (eval; eval with non-trivial BatchNorm statistics, `bnstats_`; train mode, `trainbn_`)": (
+        "tests.models.test_gnm_parity",
+        "gnm_parity_rows",
+    ),
+    "GNM training loss and gradients (the public `_compute_losses` in eval mode; tolerance 2e-5 of each array's largest entry)": (
+        "tests.models.test_gnm_parity",
+        "gnm_loss_parity_rows",
     ),
 }
 
@@ -69,7 +88,7 @@ def write_markdown(path: Path, results: dict[str, list[tuple[str, float, float]]
         "file). Errors are the maximum absolute difference over the array; the tolerance is what the tests "
         "enforce."
     )
-    lines = ["# Parity with the public PyTorch NoMaD", "", intro]
+    lines = ["# Parity with the public PyTorch NoMaD, ViNT and GNM", "", intro]
     for title, rows in results.items():
         lines += ["", f"## {title}", "", "| array | max abs error | tolerance |", "|---|---|---|"]
         lines += [f"| `{name}` | {err:.2e} | {tol:.0e} |" for name, err, tol in rows]
@@ -85,9 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         params = seed0_params(Path(tmp))
     results, failed = {}, []
-    for title, (module, function) in SECTIONS.items():
+    producers = {title: (module, function, (params, ref)) for title, (module, function) in SECTIONS.items()}
+    producers |= {title: (module, function, ()) for title, (module, function) in NFM_SECTIONS.items()}
+    for title, (module, function, inputs) in producers.items():
         print(f"== {title}")
-        rows = getattr(importlib.import_module(module), function)(params, ref)
+        rows = getattr(importlib.import_module(module), function)(*inputs)
         results[title] = []
         for name, (ours, reference, tol) in rows.items():
             err = max_abs_error(ours, reference)

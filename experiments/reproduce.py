@@ -27,9 +27,11 @@ the same DIR skips what is done, and an interrupted training run resumes from it
    lacks, driving along the mapped route (lower bound).
 8. tables: table1, table1_learned and table3 from the episode summaries: success rates with 95 % Wilson
    intervals, interventions per trial with 95 % intervals; a model no better than the lower bound is marked.
+   paired: the methods' paired differences with 95 % intervals, offline per sequence (every dataset, and the
+   office frames with an obstacle ahead) and in closed loop per trial.
 
-Output in DIR (default experiments/results/<scale>): table{1,2,3}.md and .json, diversity.{png,md,json},
-figure5_waypoints.png, offline_predictions.npz, closed_loop/<model>/ (summaries and a top view per trial),
+Output in DIR (default experiments/results/<scale>): table{1,2,3}.md and .json, paired.{md,json}, diversity.{png,md,json},
+figure5_waypoints.png, offline_predictions.npz, closed_loop/<localization>/<model>/ (summaries, a top view per trial),
 runs/<name>/ (checkpoints, TensorBoard events and the run's config.yaml), configs/<name>.yaml (every training
 config as run), reproduce_config.yaml (the scale file and the arguments; a rerun with other settings into the
 same DIR is refused) and timings.json (seconds per stage). XLA's persistent compilation cache is the user's
@@ -40,6 +42,7 @@ The scale files are experiments/scales/reproduce_<scale>.yaml.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -130,8 +133,68 @@ class Stages:
 # ---- configuration ---------------------------------------------------------------------------------------
 
 
-def load_scale(scale: str) -> dict:
-    return yaml.safe_load((SCALES_DIR / f"reproduce_{scale}.yaml").read_text())
+@dataclasses.dataclass(frozen=True)
+class Trajectories:
+    pretrain: int  # demonstrations per pre-training domain
+    office: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Training:
+    config: str  # a file in experiments/configs/
+    overrides: tuple[str, ...] = ()  # `key=value`, as `dcling train --set`
+
+
+@dataclasses.dataclass(frozen=True)
+class Offline:
+    sequences: int  # per dataset
+    num_samples: int
+    batch_size: int
+    ndtw_threshold_m: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Diversity:
+    samples: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Figure5:
+    sequences: int
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoop:
+    trials: int  # per scenario and model
+    max_steps: int | None = None  # None: the scenario's own time limit
+    learned_localization: bool = False  # also Table I with each model's distance head localising
+
+
+@dataclasses.dataclass(frozen=True)
+class Scale:
+    """A scale file, experiments/scales/reproduce_<scale>.yaml."""
+
+    seed: int
+    image_size: tuple[int, int]  # camera frames (width, height) of the datasets and the closed-loop episodes
+    trajectories: Trajectories
+    pretrain: Training
+    finetune: Training
+    offline: Offline
+    diversity: Diversity
+    figure5: Figure5
+    closed_loop: ClosedLoop
+    xla_flags: str | None = None  # set before JAX starts its backend
+
+
+def load_scale(path: Path) -> tuple[dict, Scale]:
+    """The scale file as written (what reproduce_config.yaml records) and read, every key checked."""
+    from dcling_jax.config_reader import ConfigError, read, read_yaml
+
+    raw = read_yaml(path)
+    try:
+        return raw, read(Scale, raw)
+    except ConfigError as err:
+        raise SystemExit(f"{path}: {err}") from None
 
 
 def check_settings(out: Path, settings: dict) -> None:
@@ -163,17 +226,18 @@ def domain_block(data_dir: Path, domain: str, train: bool) -> tuple[str, dict]:
     return name, block
 
 
-def train_config(config_file: str, overrides: list[str], method: str, run_name: str, datasets: dict, data_config: Path):
+def train_config(training: Training, method: str, run_name: str, datasets: dict, data_config: Path):
     from dcling_jax.training.config import load_config
 
     extra = [f"run_name={run_name}", f"datasets={json.dumps(datasets)}", f"data_config={json.dumps(str(data_config))}"]
-    return load_config(CONFIGS / config_file, list(overrides) + extra, method)
+    return load_config(CONFIGS / training.config, list(training.overrides) + extra, method)
 
 
 def save_config(out: Path, name: str, cfg) -> None:
+    """configs/<name>.yaml: the training config as run, paths inside the repository relative to its root."""
     path = out / "configs" / f"{name}.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    path.write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False).replace(f"{EXPERIMENTS.parent}/", ""))
 
 
 # ---- tables and figures ----------------------------------------------------------------------------------
@@ -243,6 +307,70 @@ def closed_loop_tables(out: Path, trials: int, learned_localization: bool) -> No
                       tuple((s, k) for s in TABLE3_SCENARIOS for k in ("success", "interventions")), trials)
 
 
+# (a, b): a row of paired differences a - b, in the offline and the closed-loop tables
+PAIRS = (("dcling", "nomad_ft"), ("dcling", "nomad_ef"), ("dcling", "dcling_rgb"), ("dcling", ZERO_SHOT),
+         ("nomad_ft", ZERO_SHOT), ("nomad_ef", ZERO_SHOT), ("dcling_rgb", ZERO_SHOT))
+
+
+def _difference(a, b, digits: int) -> str:
+    """Mean of the paired differences a - b and its 95 % t interval, as `+0.010 [+0.004, +0.016]`."""
+    from dcling_jax.sim.episodes import mean_ci95
+
+    if len(a) == 0:
+        return "-"
+    mean, lo, hi = mean_ci95(np.asarray(a, np.float64) - np.asarray(b, np.float64))
+    return f"{mean:+.{digits}f}" + ("" if lo is None else f" [{lo:+.{digits}f}, {hi:+.{digits}f}]")
+
+
+def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
+    """paired.md / .json: the methods compared on the same sequences and the same trials. Offline, the paired
+    difference of per-sequence ADE (metres; every model's first sample, the sequences of Table II), on every
+    dataset and on the office frames with an obstacle ahead, for PAIRS and for every model against the straight
+    baseline; closed loop, the paired difference of per-trial success (trial k is the same scene for every model)
+    and of interventions on long_range. Each cell: the mean difference and its 95 % t interval; negative ADE and
+    positive success favour the first model."""
+    predictions = dict(np.load(out / "offline_predictions.npz"))
+    datasets = list(dict.fromkeys(k.split("/")[0] for k in predictions))
+
+    def ade(dataset: str, model: str, subset: str | None = None) -> np.ndarray:
+        errors = np.linalg.norm(predictions[f"{dataset}/{model}"][:, 0] - predictions[f"{dataset}/labels_m"], axis=-1).mean(-1)
+        return errors if subset is None else errors[predictions[f"{dataset}/subset/{subset}"]]
+
+    columns = [(d, None) for d in datasets] + [(office, "obstacle_ahead")]
+    rows = list(PAIRS) + [(m, "straight") for m in MODELS]
+    lines = ["# Paired differences", "", "## Offline: per-sequence ADE, first model minus second (m)", "",
+             "| first - second | " + " | ".join(d.removeprefix("sim_") + (f" ({s.replace('_', ' ')})" if s else "")
+                                              for d, s in columns) + " |",
+             "|---|" + "---|" * len(columns)]
+    data = {"offline_ade_m": {}, "closed_loop": {}}
+    for a, b in rows:
+        cells = {f"{d}/{s or 'all'}": _difference(ade(d, a, s), ade(d, b, s), 3) for d, s in columns}
+        data["offline_ade_m"][f"{a} - {b}"] = cells
+        lines.append(f"| {TITLES[a]} - {TITLES[b]} | " + " | ".join(cells.values()) + " |")
+    counts = {f"{d}/{s or 'all'}": len(ade(d, MODELS[0], s)) for d, s in columns}
+    lines += ["", "Sequences per column: " + ", ".join(f"{k} {n}" for k, n in counts.items()) + "."]
+
+    for localization in (GROUND_TRUTH,) + ((LEARNED,) if learned_localization else ()):
+        scenarios = [(s, "success") for s in TABLE1_SCENARIOS[:2] + TABLE3_SCENARIOS] + [("long_range", "interventions")]
+        lines += ["", f"## Closed loop ({localization.replace('_', ' ')} localisation): per-trial success "
+                      "(1 / 0) and long_range interventions, first model minus second", "",
+                  "| first - second | " + " | ".join(f"{s} {k}" for s, k in scenarios) + " |",
+                  "|---|" + "---|" * len(scenarios)]
+        for a, b in PAIRS:
+            cells = {}
+            for scenario, kind in scenarios:
+                first, second = (closed_loop_summary(out, localization, m, scenario) for m in (a, b))
+                if first is None or second is None:
+                    cells[f"{scenario}/{kind}"] = "-"
+                    continue
+                key = "success" if kind == "success" else "interventions"
+                cells[f"{scenario}/{kind}"] = _difference([float(t[key]) for t in first["per_trial"]],
+                                                          [float(t[key]) for t in second["per_trial"]], 2)
+            data["closed_loop"].setdefault(localization, {})[f"{a} - {b}"] = cells
+            lines.append(f"| {TITLES[a]} - {TITLES[b]} | " + " | ".join(cells.values()) + " |")
+    write_table(out, "paired", "\n".join(lines) + "\n", data)
+
+
 def figure5(path: Path, predictions: dict, dataset: str, count: int) -> None:
     """Top views of `count` sequences: the ground truth and each fine-tuned model's first sample (metres)."""
     import matplotlib
@@ -278,11 +406,11 @@ def figure5(path: Path, predictions: dict, dataset: str, count: int) -> None:
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = (args.out or EXPERIMENTS / "results" / args.scale).absolute()
-    scale = load_scale(args.scale)
-    settings = {"scale": args.scale, "init": str(args.init.absolute()) if args.init else None, "config": scale}
+    raw, scale = load_scale(SCALES_DIR / f"reproduce_{args.scale}.yaml")
+    settings = {"scale": args.scale, "init": str(args.init.absolute()) if args.init else None, "config": raw}
     check_settings(out, settings)
-    if scale.get("xla_flags"):  # before JAX starts its backend
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {scale['xla_flags']}".strip()
+    if scale.xla_flags:  # before JAX starts its backend
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {scale.xla_flags}".strip()
 
     from dcling_jax import compilation_cache
 
@@ -291,35 +419,30 @@ def main(argv=None) -> int:
     from dcling_jax.sim.generate import generate_dataset
     from dcling_jax.sim.domains import PRETRAIN_DOMAINS
 
-    seed = int(scale["seed"])
-    image_size = tuple(scale["image_size"])
+    seed, image_size, loop = scale.seed, scale.image_size, scale.closed_loop
     data_dir, runs = out / "data", out / "runs"
     domains = PRETRAIN_DOMAINS + ("office",)
 
     names = [f"data/{d}" for d in domains] + ([] if args.init else ["pretrain"])
     names += [f"finetune/{m}" for m in FINETUNE_METHODS] + ["offline", "diversity", "figure5"]
-    loop = scale["closed_loop"]
-    learned_localization = bool(loop.get("learned_localization", False))
-    jobs = closed_loop_jobs(learned_localization)
+    jobs = closed_loop_jobs(loop.learned_localization)
     names += [f"closed_loop/{where}/{m}/{s}" for where, m, s in jobs]
     stages = Stages(out, names)
 
     for i, domain in enumerate(domains):
-        count = scale["trajectories"]["office" if domain == "office" else "pretrain"]
+        count = scale.trajectories.office if domain == "office" else scale.trajectories.pretrain
         stages.run(f"data/{domain}", lambda d=domain, n=count, k=i: generate_dataset(d, n, seed + 1000 * k, data_dir / d, image_size))
 
     pretrain_sets = dict(domain_block(data_dir, d, train=True) for d in PRETRAIN_DOMAINS)
-    pretrain_cfg = train_config(scale["pretrain"]["config"], scale["pretrain"]["overrides"], "nomad_ft", "pretrain",
-                                pretrain_sets, data_dir / PRETRAIN_DOMAINS[0] / "data_config.yaml")
+    pretrain_cfg = train_config(scale.pretrain, "nomad_ft", "pretrain", pretrain_sets, data_dir / PRETRAIN_DOMAINS[0] / "data_config.yaml")
     model_cfg = pretrain_cfg.model
     finetune_sets = dict([domain_block(data_dir, "office", train=True)] + [domain_block(data_dir, d, train=False) for d in PRETRAIN_DOMAINS])
     finetune_cfgs = {  # one protocol file: the methods differ in nothing else
-        m: train_config(scale["finetune"]["config"], scale["finetune"]["overrides"], m, m, finetune_sets,
-                        data_dir / "office" / "data_config.yaml")
+        m: train_config(scale.finetune, m, m, finetune_sets, data_dir / "office" / "data_config.yaml")
         for m in FINETUNE_METHODS
     }
     if finetune_cfgs[FINETUNE_METHODS[0]].model != model_cfg:
-        raise SystemExit(f"{scale['finetune']['config']}: the fine-tuning model must be the pre-training model "
+        raise SystemExit(f"{scale.finetune.config}: the fine-tuning model must be the pre-training model "
                          f"{model_cfg.to_dict()}")
 
     from dcling_jax.training.fit import fit
@@ -346,10 +469,10 @@ def main(argv=None) -> int:
     policies = load_policies(init_path, model_cfg, finetune_cfgs[FINETUNE_METHODS[0]], runs)
     specs = finetune_cfgs[FINETUNE_METHODS[0]].dataset_specs()
     office = specs[0].name
-    stages.run("offline", lambda: offline_stage(out, policies, specs, scale["offline"], seed))
-    stages.run("diversity", lambda: diversity_stage(out, policies, specs[0], scale["offline"], scale["diversity"], seed))
+    stages.run("offline", lambda: offline_stage(out, policies, specs, scale.offline, seed))
+    stages.run("diversity", lambda: diversity_stage(out, policies, specs[0], scale.diversity.samples, seed))
     stages.run("figure5", lambda: figure5(out / "figure5_waypoints.png", dict(np.load(out / "offline_predictions.npz")),
-                                          office, scale["figure5"]["sequences"]))
+                                          office, scale.figure5.sequences))
 
     from dcling_jax.navigation.topomap import NavigatorController
     from dcling_jax.sim.episodes import ExpertController, evaluate_scenario
@@ -362,13 +485,14 @@ def main(argv=None) -> int:
             else:  # waypoints are in the datasets' spacing units: EXPERT_SPEED_M_S / RATE_HZ metres each
                 controller = NavigatorController(policies[model], max_v=EXPERT_SPEED_M_S, frame_rate=RATE_HZ, seed=seed,
                                                  localization=where)
-            evaluate_scenario(scenario, controller, loop["trials"], seed, out / "closed_loop" / where / model, image_size,
-                              loop["max_steps"])
+            evaluate_scenario(scenario, controller, loop.trials, seed, out / "closed_loop" / where / model, image_size,
+                              loop.max_steps)
 
         stages.run(f"closed_loop/{where}/{model}/{scenario}", episodes)
 
-    closed_loop_tables(out, loop["trials"], learned_localization)
-    print(f"results in {out}: table1.md, table2.md, table3.md, diversity.png, figure5_waypoints.png", flush=True)
+    closed_loop_tables(out, loop.trials, loop.learned_localization)
+    paired_tables(out, office, loop.learned_localization)
+    print(f"results in {out}: table1.md, table2.md, table3.md, paired.md, diversity.png, figure5_waypoints.png", flush=True)
     return 0
 
 
@@ -385,11 +509,11 @@ def load_policies(init_path: Path, model_cfg, finetune_cfg, runs: Path) -> dict:
     return {ZERO_SHOT: zero_shot} | {m: Policy.from_checkpoint(runs / m / "checkpoints") for m in FINETUNE_METHODS}
 
 
-def offline_stage(out: Path, policies: dict, specs: list, settings: dict, seed: int) -> None:
+def offline_stage(out: Path, policies: dict, specs: list, settings: Offline, seed: int) -> None:
     from dcling_jax.evaluation import offline
 
     results, predictions = offline.run_benchmark(
-        policies, specs, settings["sequences"], seed, settings["num_samples"], settings["ndtw_threshold_m"], settings["batch_size"]
+        policies, specs, settings.sequences, seed, settings.num_samples, settings.ndtw_threshold_m, settings.batch_size
     )
     results["models"] = {m: TITLES[m] for m in policies}
     titles = {s.name: ("office (fine-tuning)" if i == 0 else s.name.removeprefix("sim_")) for i, s in enumerate(specs)}
@@ -406,7 +530,7 @@ def offline_stage(out: Path, policies: dict, specs: list, settings: dict, seed: 
                         **{f"{d}/{k}": v for d, arrays in predictions.items() for k, v in arrays.items()})
 
 
-def diversity_stage(out: Path, policies: dict, spec, offline_settings: dict, settings: dict, seed: int) -> None:
+def diversity_stage(out: Path, policies: dict, spec, count: int, seed: int) -> None:
     import jax
 
     from dcling_jax.evaluation import diversity, offline
@@ -419,20 +543,20 @@ def diversity_stage(out: Path, policies: dict, spec, offline_settings: dict, set
     key = jax.random.key(seed + 1)
     samples = {
         m: diversity.sample_trajectories(p, sequence.obs_frames[0], sequence.goal_image[0], sequence.obs_depth[0], key,
-                                         sequence.metres_per_unit, settings["samples"])
+                                         sequence.metres_per_unit, count)
         for m, p in policies.items()
     }
     label = sequence.labels[0] * sequence.metres_per_unit
     diversity.plot_overlay(out / "diversity.png", samples, label, TITLES,
-                           f"{settings['samples']} samples per model, first {spec.name} test sequence")
+                           f"{count} samples per model, first {spec.name} test sequence")
     data = {m: diversity.spread(s) for m, s in samples.items()}
     lines = ["# Sample diversity", "", "| model | spread (m) | heading variance (rad^2) |", "|---|---|---|"]
     lines += [f"| {TITLES[m]} | {v['spread_m']:.3f} | {v['heading_variance_rad2']:.4f} |" for m, v in data.items()]
-    note = (f"{settings['samples']} samples for one shared observation and goal (the first {spec.name} test "
+    note = (f"{count} samples for one shared observation and goal (the first {spec.name} test "
             "sequence); spread = mean over waypoints of the RMS distance to the mean waypoint.")
     lines += ["", note]
     write_table(out, "diversity", "\n".join(lines) + "\n",
-                {"dataset": spec.name, "samples": settings["samples"], "models": data,
+                {"dataset": spec.name, "samples": count, "models": data,
                  "samples_m": {m: s.tolist() for m, s in samples.items()}, "label_m": label.tolist()})
 
 

@@ -65,17 +65,27 @@ def pytest_runtest_setup(item):
         compile_mode.set_fast_compile(fast)
 
 
-def reference_state_dict(seed: int = 0) -> dict[str, np.ndarray]:
-    """The synthetic reference weights, entry by entry in manifest order (the rule of the reference README)."""
-    manifest = json.loads((REFERENCE / "nomad_manifest.json").read_text())["entries"]
-    vectors = np.load(REFERENCE / "nomad_vectors_seed0.npz")
+def reference_state_dict(seed: int = 0, model: str = "nomad", bnstats: bool = False) -> dict[str, np.ndarray]:
+    """The synthetic reference weights of `model` (nomad, gnm), entry by entry in manifest order (the rule of the
+    reference READMEs). Buffers: NoMaD's pos_enc as the reference computed it; BatchNorm running statistics as
+    constructed (mean 0, var 1, 0 batches), or with `bnstats` the READMEs' variant (mean 0.1 z, var exp(0.2 z))."""
+    manifest = json.loads((REFERENCE / f"{model}_manifest.json").read_text())["entries"]
+    vectors = np.load(REFERENCE / f"{model}_vectors_seed0.npz")
     state = {}
     for e in manifest:
         shape = tuple(e["shape"])
-        if e["role"] == "buffer":
-            state[e["key"]] = vectors["dbg_pos_enc"].reshape(shape)
-            continue
         z = np.random.default_rng([seed, e["index"]]).standard_normal(shape)
+        if e["role"] == "buffer":
+            init = e.get("buffer_init")
+            if init is None:  # NoMaD's pos_enc
+                state[e["key"]] = vectors["dbg_pos_enc"].reshape(shape)
+            elif init == "zero_int64":
+                state[e["key"]] = np.zeros(shape, np.int64)
+            elif bnstats:
+                state[e["key"]] = (0.1 * z if init == "zeros" else np.exp(0.2 * z)).astype(np.float32)
+            else:
+                state[e["key"]] = np.full(shape, 0.0 if init == "zeros" else 1.0, np.float32)
+            continue
         scale = {
             "weight": lambda z: z / np.sqrt(int(np.prod(shape[1:]))),
             "bias": lambda z: 0.1 * z,

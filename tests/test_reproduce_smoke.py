@@ -24,7 +24,7 @@ def reproduce(out: Path) -> str:
 def test_smoke_scale_writes_every_table_and_figure_and_a_rerun_skips(tmp_path):
     out = tmp_path / "smoke"
     first = reproduce(out)
-    for name in ("table1", "table2", "table3", "diversity"):
+    for name in ("table1", "table2", "table3", "paired", "diversity"):
         assert (out / f"{name}.md").read_text().startswith("# ")
         json.loads((out / f"{name}.json").read_text())
     for figure in ("diversity.png", "figure5_waypoints.png"):
@@ -48,6 +48,9 @@ def test_smoke_scale_writes_every_table_and_figure_and_a_rerun_skips(tmp_path):
     assert "| D-CLING (RGB-D) |" in (out / "table1.md").read_text() and "Wilson" in (out / "table1.md").read_text()
     assert (out / "closed_loop" / "ground_truth" / "dcling" / "multi_obstacle_trial00.png").is_file()
     assert (out / "closed_loop" / "reference" / "route" / "basic_obstacle_summary.json").is_file()
+    paired = json.loads((out / "paired.json").read_text())
+    assert set(paired["offline_ade_m"]) >= {"dcling - nomad_ft", "nomad_ft - straight"}
+    assert paired["closed_loop"]["ground_truth"]["dcling - dcling_rgb"]["single_obstacle/success"] != "-"
 
     stages = first.count(" ...\n")
     assert stages == len(json.loads((out / "timings.json").read_text()))

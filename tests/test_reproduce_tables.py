@@ -1,9 +1,12 @@
-"""The closed-loop tables of experiments/reproduce.py: reference rows, intervals, and the lower-bound mark."""
+"""experiments/reproduce.py: its scale files read with every key checked; the closed-loop tables' reference
+rows, intervals, and the lower-bound mark."""
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -13,8 +16,26 @@ ROOT = Path(__file__).resolve().parents[1]
 def reproduce():
     spec = importlib.util.spec_from_file_location("reproduce", ROOT / "experiments" / "reproduce.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules["reproduce"] = module  # the scale's dataclasses resolve their annotations through it
     spec.loader.exec_module(module)
-    return module
+    yield module
+    del sys.modules["reproduce"]
+
+
+@pytest.mark.parametrize("scale", ["smoke", "small", "full"])
+def test_every_scale_file_reads(reproduce, scale):
+    raw, read = reproduce.load_scale(ROOT / "experiments" / "scales" / f"reproduce_{scale}.yaml")
+    assert read.seed == raw["seed"] and read.closed_loop.trials == raw["closed_loop"]["trials"]
+    assert read.finetune.overrides == tuple(raw["finetune"]["overrides"])
+    assert (ROOT / "experiments" / "configs" / read.pretrain.config).is_file()
+
+
+def test_a_misspelt_scale_key_names_the_file_and_the_closest_key(reproduce, tmp_path):
+    text = (ROOT / "experiments" / "scales" / "reproduce_smoke.yaml").read_text()
+    path = tmp_path / "scale.yaml"
+    path.write_text(text.replace("  trials: 1", "  trails: 1"))
+    with pytest.raises(SystemExit, match=r"scale.yaml: unknown key 'closed_loop.trails'; did you mean 'closed_loop.trials'"):
+        reproduce.load_scale(path)
 
 
 def _summary(out, where, model, scenario, successes, trials, interventions):
@@ -42,3 +63,27 @@ def test_table_has_reference_rows_intervals_and_marks_models_no_better_than_the_
     assert "| 20% [6%, 51%]* | 3.00 [3.00, 3.00]* |" in rows["D-CLING (RGB only)"]  # no better than the route on either column
     assert rows["NoMaD (zero-shot)"].endswith("| - | - |")  # not run: a dash, not a number
     assert json.loads((tmp_path / "t.json").read_text())["nomad"] == {"single_obstacle": None}
+
+
+def test_paired_table_differences_are_per_sequence_and_per_trial(reproduce, tmp_path):
+    n = 4
+    labels = np.zeros((n, 8, 2), np.float32)
+    arrays = {"sim_office/labels_m": labels, "sim_office/subset/obstacle_ahead": np.array([True, True, False, False])}
+    errors = {"nomad": [0.3, 0.1, 0.2, 0.2], "nomad_ft": [0.1, 0.1, 0.2, 0.2], "straight": [0.5, 0.5, 0.0, 0.0]}
+    for m in reproduce.MODELS + ("straight",):
+        offsets = np.asarray(errors.get(m, [0.2] * n), np.float32)
+        arrays[f"sim_office/{m}"] = np.broadcast_to(np.stack([offsets, 0 * offsets], -1)[:, None, None, :], (n, 1, 8, 2))
+    np.savez(tmp_path / "offline_predictions.npz", **arrays)
+    for m, successes in (("dcling", [1, 1, 0, 1]), ("nomad_ft", [0, 1, 0, 0])):
+        path = tmp_path / "closed_loop" / "ground_truth" / m / "basic_obstacle_summary.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"per_trial": [{"success": bool(s), "interventions": 0} for s in successes]}))
+    reproduce.paired_tables(tmp_path, "sim_office", learned_localization=False)
+    data = json.loads((tmp_path / "paired.json").read_text())
+    offline = data["offline_ade_m"]
+    assert offline["nomad_ft - nomad"]["sim_office/all"].startswith("-0.050 [")  # (-0.2 + 0 + 0 + 0) / 4
+    assert offline["nomad_ft - nomad"]["sim_office/obstacle_ahead"].startswith("-0.100 [")  # the first two only
+    assert offline["nomad - straight"]["sim_office/obstacle_ahead"].startswith("-0.300 [")
+    cells = data["closed_loop"]["ground_truth"]["dcling - nomad_ft"]
+    assert cells["basic_obstacle/success"].startswith("+0.50 [") and cells["dynamic_corridor/success"] == "-"
+    assert "| D-CLING (RGB-D) - NoMaD-FT |" in (tmp_path / "paired.md").read_text()

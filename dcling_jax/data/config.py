@@ -125,11 +125,12 @@ def read_datasets(datasets, where: str = "datasets") -> list[DatasetSpec]:
 def with_spacing(specs: list[DatasetSpec], data_config: DataConfig | None) -> list[DatasetSpec]:
     """The specs, each without its own `metric_waypoint_spacing` given the one of `data_config`; a dataset
     found in neither is an error."""
-    out = []
-    for spec in specs:
-        if spec.metric_waypoint_spacing is None:
-            if data_config is None or spec.name not in data_config.metric_waypoint_spacing:
-                raise DatasetError(f"datasets.{spec.name}", "no metric_waypoint_spacing in its block or in the data config")
-            spec = dataclasses.replace(spec, metric_waypoint_spacing=data_config.metric_waypoint_spacing[spec.name])
-        out.append(spec)
+    known = data_config.metric_waypoint_spacing if data_config is not None else {}
+    out = [
+        dataclasses.replace(spec, metric_waypoint_spacing=known[spec.name])
+        if spec.metric_waypoint_spacing is None and spec.name in known else spec
+        for spec in specs
+    ]
+    for spec in out:
+        spec.metres_per_unit()  # raises for a dataset without a spacing
     return out

@@ -223,7 +223,7 @@ def run_benchmark(
     -> (results, predictions): results is JSON-safe: {"protocol": {...}, "baselines": [names], "datasets": {dataset:
     {"num_sequences": N, "metres_per_unit": u, "subsets": {annotation: count}, "models": {model: {metric: value,
     "subsets": {annotation: {metric: value}}}}}}}; predictions is {dataset: {"labels_m": (N, 8, 2), model:
-    (N, S, 8, 2) metres}}."""
+    (N, S, 8, 2) metres, "subset/<annotation>": bool (N,) the flagged sequences}}."""
     key = jax.random.key(seed)
     results = {
         "protocol": {
@@ -245,7 +245,8 @@ def run_benchmark(
             entry["models"][name] = out["metrics"] | {"subsets": out["subsets"]}
             entry.update(num_sequences=out["num_sequences"], metres_per_unit=sequences.metres_per_unit,
                          subsets={k: int(v.sum()) for k, v in sequences.annotations.items()})
-            predictions.setdefault(spec.name, {"labels_m": out["labels_m"]})[name] = out["predictions_m"]
+            flags = {f"subset/{k}": v for k, v in sequences.annotations.items()}
+            predictions.setdefault(spec.name, {"labels_m": out["labels_m"]} | flags)[name] = out["predictions_m"]
 
         for name, policy in policies.items():
             cfg = policy.config
@@ -328,25 +329,21 @@ def benchmark_specs(path: str | Path) -> list[DatasetSpec]:
     """The datasets with a test split named by a YAML file, in its order: either a file with a nomad.yaml-style
     `datasets:` mapping (a training config, for example; its optional `data_config:` supplies the metric
     spacing), or a simulator `data_config.yaml`, whose datasets are then read from the folders beside it
-    (`<name>/` and `splits/test/`, the layout `dcling sim generate` writes)."""
-    import yaml
-
+    (`<name>/`, `splits/test/` and `splits/train/` if there is one: the layout `dcling sim generate` writes)."""
+    from dcling_jax.config_reader import read_yaml
     from dcling_jax.data.config import load_data_config, read_datasets, with_spacing
 
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as err:
-        raise DatasetError(path, f"cannot read the data config ({type(err).__name__})") from None
-    if not isinstance(raw, dict):
-        raise DatasetError(path, "expected a mapping with `datasets:` or a data_config.yaml")
+    raw = read_yaml(path)
     if "datasets" in raw:
         data_config = load_data_config(raw["data_config"]) if raw.get("data_config") else None
         specs = with_spacing(read_datasets(raw["datasets"]), data_config)
     else:
         data_config = load_data_config(path)
+        splits = path.parent / "splits"
+        train = str(splits / "train") if (splits / "train").is_dir() else None
         specs = [
-            DatasetSpec(name, str(path.parent / name), test=str(path.parent / "splits" / "test"), metric_waypoint_spacing=spacing)
+            DatasetSpec(name, str(path.parent / name), train, str(splits / "test"), metric_waypoint_spacing=spacing)
             for name, spacing in data_config.metric_waypoint_spacing.items()
         ]
         missing = [s.data_folder for s in specs if not Path(s.data_folder).is_dir()]

@@ -58,3 +58,23 @@ MODEL_PRESETS = {
     ),
 }
 """Named architectures: a config's `model: small` means MODEL_PRESETS["small"] (keys given beside it override)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RegressionModelConfig:
+    """What ViNT and GNM share: they regress `len_traj_pred` actions (dx, dy and, with `learn_angle`, cos and
+    sin of the heading) and the distance from context_size + 1 frames and a goal. The defaults are the public
+    `vint.yaml` / `gnm.yaml`; `image_size` is (width, height)."""
+
+    context_size: int = 5
+    len_traj_pred: int = 5
+    learn_angle: bool = True
+    image_size: tuple[int, int] = (85, 64)
+
+    @property
+    def num_obs_frames(self) -> int:
+        return self.context_size + 1
+
+    @property
+    def num_action_params(self) -> int:
+        return 4 if self.learn_angle else 2

@@ -1,8 +1,9 @@
 """EfficientNet-B0 (and width/depth-scaled variants) as the public NoMaD builds it.
 
 The reference is efficientnet-pytorch 0.7.1 `EfficientNet.from_name("efficientnet-b0", in_channels=C)` with every
-BatchNorm replaced by GroupNorm(C // 16, C, eps=1e-5): swish activations, squeeze-excitation, drop-connect on
-residual blocks and dropout 0.2 on the pooled features in training mode only.
+BatchNorm replaced by GroupNorm(C // 16, C, eps=1e-5), as NoMaD does; with `batch_norm=True` its own BatchNorm
+(eps 1e-3, momentum 0.01, running statistics in `batch_stats`), as ViNT keeps it. Swish activations,
+squeeze-excitation, drop-connect on residual blocks and dropout 0.2 on the pooled features in training mode only.
 
 Padding is TensorFlow-style "same" computed once for a 224 x 224 input, as the reference's
 `Conv2dStaticSamePadding` does, and then applied to whatever size comes in. At 96 x 96 this equals XLA's 'SAME';
@@ -23,10 +24,12 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dcling_jax.nn.layers import Conv2d, DepthwiseConv2d, GroupNorm
+from dcling_jax.nn.layers import BatchNorm, Conv2d, DepthwiseConv2d, GroupNorm
 
 REFERENCE_IMAGE_SIZE = 224
 """The input size the reference's static padding is computed for (efficientnet-pytorch's B0 default)."""
+BN_EPSILON = 1e-3  # efficientnet-pytorch's batch_norm_epsilon
+BN_MOMENTUM = 0.01  # 1 - its batch_norm_momentum 0.99, in torch's convention
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +83,15 @@ def num_groups(channels: int) -> int:
     while channels % groups:
         groups -= 1
     return groups
+
+
+def _norm(channels: int, batch_norm: bool, name: str | None = None) -> nn.Module:
+    """GroupNorm (NoMaD) or the reference's own BatchNorm (ViNT)."""
+    return BatchNorm(BN_EPSILON, BN_MOMENTUM, name=name) if batch_norm else GroupNorm(num_groups(channels), name=name)
+
+
+def _normed(norm: nn.Module, x: jax.Array, train: bool) -> jax.Array:
+    return norm(x, train) if isinstance(norm, BatchNorm) else norm(x)
 
 
 def static_same_padding(kernel_size: int, stride: int, size: int) -> tuple[int, int]:
@@ -142,6 +154,7 @@ class MBConvBlock(nn.Module):
     """Mobile inverted bottleneck with squeeze-excitation. (N, H, W, in) -> (N, H/stride, W/stride, out)."""
 
     spec: BlockSpec
+    batch_norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
@@ -150,16 +163,16 @@ class MBConvBlock(nn.Module):
         expanded = s.input_filters * s.expand_ratio
         if s.expand_ratio != 1:
             x = Conv2d(expanded, 1, name="expand_conv")(x)
-            x = nn.silu(GroupNorm(num_groups(expanded), name="bn0")(x))
+            x = nn.silu(_normed(_norm(expanded, self.batch_norm, "bn0"), x, train))
         pad = _pad2d(s.kernel_size, s.stride, s.reference_size)
         x = DepthwiseConv2d(s.kernel_size, s.stride, pad, name="depthwise_conv")(x)
-        x = nn.silu(GroupNorm(num_groups(expanded), name="bn1")(x))
+        x = nn.silu(_normed(_norm(expanded, self.batch_norm, "bn1"), x, train))
         squeezed = jnp.mean(x, axis=(1, 2), keepdims=True)
         squeezed = nn.silu(Conv2d(s.se_filters, 1, use_bias=True, name="se_reduce")(squeezed))
         squeezed = Conv2d(expanded, 1, use_bias=True, name="se_expand")(squeezed)
         x = jax.nn.sigmoid(squeezed) * x
         x = Conv2d(s.output_filters, 1, name="project_conv")(x)
-        x = GroupNorm(num_groups(s.output_filters), name="bn2")(x)
+        x = _normed(_norm(s.output_filters, self.batch_norm, "bn2"), x, train)
         if s.has_skip:
             if train and s.drop_connect_rate > 0:
                 keep = 1.0 - s.drop_connect_rate
@@ -180,26 +193,27 @@ class EfficientNet(nn.Module):
     depth_mult: float = 1.0
     dropout_rate: float = 0.2
     drop_connect_rate: float = 0.2
+    batch_norm: bool = False  # False: NoMaD's GroupNorm; True: the reference's BatchNorm (ViNT)
 
     def setup(self):
         stem = round_filters(32, self.width_mult)
         self.conv_stem = Conv2d(stem, 3, 2, _pad2d(3, 2, REFERENCE_IMAGE_SIZE))
-        self.bn0 = GroupNorm(num_groups(stem))
+        self.bn0 = _norm(stem, self.batch_norm)
         specs = block_specs(self.width_mult, self.depth_mult, self.drop_connect_rate)
-        self.blocks = [MBConvBlock(spec) for spec in specs]
+        self.blocks = [MBConvBlock(spec, self.batch_norm) for spec in specs]
         head = round_filters(1280, self.width_mult)
         self.conv_head = Conv2d(head, 1)
-        self.bn1 = GroupNorm(num_groups(head))
+        self.bn1 = _norm(head, self.batch_norm)
         self.dropout = nn.Dropout(self.dropout_rate)
 
     def extract_features(self, x: jax.Array, train: bool = False) -> jax.Array:
-        """(N, H, W, C) -> (N, H', W', head width), after the head's GroupNorm and swish."""
-        x = nn.silu(self.bn0(self.conv_stem(x)))
+        """(N, H, W, C) -> (N, H', W', head width), after the head's norm and swish."""
+        x = nn.silu(_normed(self.bn0, self.conv_stem(x), train))
         self.sow("intermediates", "stem", x)
         for i, block in enumerate(self.blocks):
             x = block(x, train)
             self.sow("intermediates", f"block_{i:02d}", x)
-        return nn.silu(self.bn1(self.conv_head(x)))
+        return nn.silu(_normed(self.bn1, self.conv_head(x), train))
 
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
         pooled = jnp.mean(self.extract_features(x, train), axis=(1, 2))

@@ -1,7 +1,8 @@
-"""Parameter-holding layers over `nn.ops`: 2-D / depthwise / 1-D convolutions and GroupNorm.
+"""Parameter-holding layers over `nn.ops`: 2-D / depthwise / 1-D convolutions, GroupNorm and BatchNorm.
 
 Parameters use Flax's layouts: conv kernels (kh, kw, in, out), depthwise kernels (kh, kw, 1, C), 1-D kernels
-(k, in, out), norm `scale` and `bias` (C,). Every call goes through `nn.ops`, where the CPU fast path is chosen.
+(k, in, out), norm `scale` and `bias` (C,) (BatchNorm's running `mean` and `var` in `batch_stats`). Every
+convolution goes through `nn.ops`, where the CPU fast path is chosen.
 """
 
 from __future__ import annotations
@@ -106,6 +107,35 @@ class GroupNorm(nn.Module):
         scale = self.param("scale", nn.initializers.ones, (c,))
         bias = self.param("bias", nn.initializers.zeros, (c,))
         return ops.group_norm(x, scale, bias, self.num_groups, self.epsilon)
+
+
+class BatchNorm(nn.Module):
+    """torch.nn.BatchNorm2d over the last axis (ViNT's EfficientNet, GNM's MobileNetV2). Running statistics in the
+    `batch_stats` collection (`mean`, `var`). `train=False` normalises with them; `train=True` with the batch's
+    mean and biased variance, and moves the running statistics towards the batch mean and the *unbiased*
+    variance by `momentum` (torch's convention: the weight of the new statistic)."""
+
+    epsilon: float
+    momentum: float
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool) -> jax.Array:
+        c = x.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (c,))
+        bias = self.param("bias", nn.initializers.zeros, (c,))
+        mean = self.variable("batch_stats", "mean", jnp.zeros, (c,), jnp.float32)
+        var = self.variable("batch_stats", "var", jnp.ones, (c,), jnp.float32)
+        if train:
+            axes = tuple(range(x.ndim - 1))
+            m = jnp.mean(x, axes)
+            v = jnp.mean(jnp.square(x - m), axes)
+            if not self.is_initializing():
+                count = x.size // c
+                mean.value = (1 - self.momentum) * mean.value + self.momentum * m
+                var.value = (1 - self.momentum) * var.value + self.momentum * v * count / (count - 1)
+        else:
+            m, v = mean.value, var.value
+        return (x - m) * (jax.lax.rsqrt(v + self.epsilon) * scale) + bias
 
 
 def mish(x: jax.Array) -> jax.Array:

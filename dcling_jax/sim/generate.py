@@ -423,18 +423,19 @@ def label_lateral_offset(poses) -> np.ndarray:
     return np.abs(y).max(axis=1)
 
 
-def demonstration_statistics(drives) -> dict:
+def demonstration_statistics(drives, ahead: list[np.ndarray]) -> dict:
     """Statistics of recorded drives, over the frames that have a NoMaD label (all but the last LABEL_WAYPOINTS
-    of each drive): `labelled_frames`; `obstacle_ahead_fraction` (`obstacle_ahead`); the label's lateral offset in
-    metres (`label_lateral_offset`) as its median over all those frames and over those with an obstacle ahead (None
-    if there are none); and the recording's success: `trajectories`, `attempts`, `failed_attempts` by reason."""
-    ahead, offset, failures = [], [], []
-    for drive in drives:
+    of each drive): `labelled_frames`; `obstacle_ahead_fraction` (`ahead`: each drive's `obstacle_ahead` flags,
+    one per frame); the label's lateral offset in metres (`label_lateral_offset`) as its median over all those
+    frames and over those with an obstacle ahead (None if there are none); and the recording's success:
+    `trajectories`, `attempts`, `failed_attempts` by reason."""
+    labelled, offset, failures = [], [], []
+    for drive, flags in zip(drives, ahead, strict=True):
         off = label_lateral_offset(drive.poses)
         offset.append(off)
-        ahead.append(obstacle_ahead(drive.scene, drive.poses)[: len(off)])
+        labelled.append(flags[: len(off)])
         failures += drive.failures
-    ahead, offset = np.concatenate(ahead or [np.zeros(0, bool)]), np.concatenate(offset or [np.zeros(0)])
+    ahead, offset = np.concatenate(labelled or [np.zeros(0, bool)]), np.concatenate(offset or [np.zeros(0)])
     reasons = sorted(set(failures))
     return {
         "labelled_frames": int(len(offset)),
@@ -520,7 +521,7 @@ def _write_dataset(out_dir: Path, domain: str, n_trajectories: int, seed: int, i
     write_frame_annotations(data_folder, {"obstacle_ahead": ahead})
     make_split(data_folder, out_dir / "splits", train_fraction=train_fraction if n_trajectories > 1 else 1.0, seed=seed)
     d = np.concatenate(deltas)
-    statistics = demonstration_statistics(recorded)
+    statistics = demonstration_statistics(recorded, list(ahead.values()))
     if progress:
         print(format_statistics(name, statistics), flush=True)
     config = {

@@ -5,9 +5,11 @@
 # closed-loop scenario and model. The learning rates are raised for the short runs (pre-training 5e-4 instead of
 # 1e-4, fine-tuning 2.5e-4 instead of the paper's 2.5e-5, the same for all four methods): at the paper's rates 600
 # steps move the fine-tuned weights by at most about 0.015 each, too little for any method to learn the office.
-# Cost: 1 h 49 min measured on the benchmark before issue 13 (3 trials per scenario, demonstrations without late
-#       obstacles); on this one the longer trajectories and 10 trials add to the data and closed-loop stages (not
-#       yet measured). Results and discussion in experiments/RESULTS.md.
+# Pre-training starts the distance head's hidden biases at 3.0 and its output at the label mean 10.0
+# (dist_head_init) instead of zero: with zero biases the small head's 8-unit ReLU layer is dead by step 150 and
+# never recovers (BENCHMARKS.md, issue 13). The loss stays the paper's (alpha 1e-4, goal masking 0.5).
+# Cost: 1 h 28 min on a 2-core CPU (2026-12-18: data 1 min, pre-training 20.5, fine-tuning 46, offline 2, closed
+#       loop 18 for 470 trials). Results and discussion in experiments/RESULTS.md.
 seed: 0
 image_size: [96, 72]
 trajectories:
@@ -16,7 +18,7 @@ trajectories:
 pretrain:
   config: pretrain_small.yaml
   overrides: [max_steps=1500, lr=5.0e-4, num_workers=0, eval_every_steps=500, eval_max_batches=4, image_log_freq=500,
-              checkpoint.save_every_steps=250]
+              checkpoint.save_every_steps=250, dist_head_init.hidden_bias=3.0, dist_head_init.output_bias=10.0]
 finetune:
   config: finetune_small.yaml
   overrides: [max_steps=600, lr=2.5e-4, num_workers=0, eval_every_steps=200, eval_max_batches=4, image_log_freq=200,

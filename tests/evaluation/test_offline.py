@@ -111,6 +111,16 @@ def test_cli_names_a_config_without_test_splits(tmp_path, capsys):
     assert "no dataset has a `test` split" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("text, message", [("- a\n- b\n", "data.yaml: expected a mapping, got list"),
+                                           ("datasets: {d: [\n", "data.yaml: cannot read the config")])
+def test_cli_names_a_data_file_that_is_not_a_mapping(tmp_path, capsys, text, message):
+    data = tmp_path / "data.yaml"
+    data.write_text(text)
+    rc = cli_main(["eval", "offline", "--checkpoint", str(tmp_path), "--data", str(data)])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
 def _straight_sequences(n, annotations=None):
     labels = np.broadcast_to(np.stack([np.arange(1.0, 9.0), np.zeros(8)], axis=-1), (n, 8, 2)).astype(np.float32)
     empty = np.zeros((n, 1, 1, 1, 3), np.uint8)

@@ -92,8 +92,10 @@ def test_statistics_of_drives_use_the_labelled_frames_and_count_the_failed_attem
     poses = np.stack([np.arange(n) * METRIC_WAYPOINT_SPACING_M, np.zeros(n), np.zeros(n)], axis=1)
     box = box_at(poses[10, 0] + 1.0, 0.0)  # ahead (its face within 1.75 m of the centre) from frame 4 on
     drive = Drive(poses, np.zeros((0, 1, 1, 3), np.uint8), np.zeros((0, 1, 1), np.float32), True, 0.5, scene_with([box]), 1, ("too close",))
-    expected = obstacle_ahead(drive.scene, poses)[: n - 8]
-    stats = demonstration_statistics([drive, Drive(poses, drive.rgb, drive.depth_m, True, 0.5)])  # the second without a scene
+    flags = obstacle_ahead(drive.scene, poses)
+    expected = flags[: n - 8]
+    blind = Drive(poses, drive.rgb, drive.depth_m, True, 0.5)  # without a scene: nothing ahead
+    stats = demonstration_statistics([drive, blind], [flags, obstacle_ahead(blind.scene, poses)])
     assert stats["labelled_frames"] == 2 * (n - 8)
     assert stats["obstacle_ahead_fraction"] == pytest.approx(expected.sum() / (2 * (n - 8)))
     assert 0 < expected.sum() < n - 8

@@ -9,7 +9,7 @@ config:
     pretrain: 40
     office: 60
   pretrain:
-    config: nomad_pretrain_small.yaml
+    config: pretrain_small.yaml
     overrides:
     - max_steps=1500
     - lr=5.0e-4
@@ -18,12 +18,10 @@ config:
     - eval_max_batches=4
     - image_log_freq=500
     - checkpoint.save_every_steps=250
+    - dist_head_init.hidden_bias=3.0
+    - dist_head_init.output_bias=10.0
   finetune:
-    configs:
-      nomad_ft: nomad_ft_small.yaml
-      nomad_ef: nomad_ef_small.yaml
-      dcling_rgb: dcling_rgb_small.yaml
-      dcling: dcling_small.yaml
+    config: finetune_small.yaml
     overrides:
     - max_steps=600
     - lr=2.5e-4
@@ -42,5 +40,6 @@ config:
   figure5:
     sequences: 4
   closed_loop:
-    trials: 3
+    trials: 10
     max_steps: null
+    learned_localization: true

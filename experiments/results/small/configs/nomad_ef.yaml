@@ -1,54 +1,59 @@
 method: nomad_ef
 datasets:
   sim_office:
+    name: sim_office
     data_folder: experiments/results/small/data/office/sim_office
     train: experiments/results/small/data/office/splits/train
     test: experiments/results/small/data/office/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
   sim_pretrain_open:
+    name: sim_pretrain_open
     data_folder: experiments/results/small/data/pretrain-open/sim_pretrain_open
     train: null
     test: experiments/results/small/data/pretrain-open/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
   sim_pretrain_corridor:
+    name: sim_pretrain_corridor
     data_folder: experiments/results/small/data/pretrain-corridor/sim_pretrain_corridor
     train: null
     test: experiments/results/small/data/pretrain-corridor/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
   sim_pretrain_cluttered:
+    name: sim_pretrain_cluttered
     data_folder: experiments/results/small/data/pretrain-cluttered/sim_pretrain_cluttered
     train: null
     test: experiments/results/small/data/pretrain-cluttered/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
   sim_pretrain_crowd:
+    name: sim_pretrain_crowd
     data_folder: experiments/results/small/data/pretrain-crowd/sim_pretrain_crowd
     train: null
     test: experiments/results/small/data/pretrain-crowd/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
 data_config: experiments/results/small/data/office/data_config.yaml
 run_name: nomad_ef
@@ -66,6 +71,7 @@ warmup: true
 warmup_epochs: 1.0
 clipping: false
 max_norm: 1.0
+global_clip_norm: null
 goal_mask_prob: 0.5
 alpha: 0.0001
 normalize: true
@@ -104,3 +110,4 @@ eval_max_batches: 4
 checkpoint:
   save_every_steps: 200
   keep: 3
+dist_head_init: null

@@ -1,44 +1,48 @@
 method: nomad_ft
 datasets:
   sim_pretrain_open:
+    name: sim_pretrain_open
     data_folder: experiments/results/small/data/pretrain-open/sim_pretrain_open
     train: experiments/results/small/data/pretrain-open/splits/train
     test: experiments/results/small/data/pretrain-open/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
   sim_pretrain_corridor:
+    name: sim_pretrain_corridor
     data_folder: experiments/results/small/data/pretrain-corridor/sim_pretrain_corridor
     train: experiments/results/small/data/pretrain-corridor/splits/train
     test: experiments/results/small/data/pretrain-corridor/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
   sim_pretrain_cluttered:
+    name: sim_pretrain_cluttered
     data_folder: experiments/results/small/data/pretrain-cluttered/sim_pretrain_cluttered
     train: experiments/results/small/data/pretrain-cluttered/splits/train
     test: experiments/results/small/data/pretrain-cluttered/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
   sim_pretrain_crowd:
+    name: sim_pretrain_crowd
     data_folder: experiments/results/small/data/pretrain-crowd/sim_pretrain_crowd
     train: experiments/results/small/data/pretrain-crowd/splits/train
     test: experiments/results/small/data/pretrain-crowd/splits/test
     metric_waypoint_spacing: 0.15
     end_slack: 0
+    waypoint_spacing: 1
     goals_per_obs: 1
     negative_mining: true
-    waypoint_spacing: 1
     weight: 1.0
 data_config: experiments/results/small/data/pretrain-open/data_config.yaml
 run_name: pretrain
@@ -56,6 +60,7 @@ warmup: true
 warmup_epochs: 1.0
 clipping: false
 max_norm: 1.0
+global_clip_norm: null
 goal_mask_prob: 0.5
 alpha: 0.0001
 normalize: true
@@ -94,3 +99,6 @@ eval_max_batches: 4
 checkpoint:
   save_every_steps: 250
   keep: 3
+dist_head_init:
+  hidden_bias: 3.0
+  output_bias: 10.0
