@@ -30,7 +30,7 @@ import ml_dtypes
 import numpy as np
 
 from dcling_jax.errors import UserError
-from dcling_jax.safe_pickle import DATASET_GLOBALS, RefusedGlobal
+from dcling_jax.safe_pickle import DATASET_GLOBALS, AllowListUnpickler, RefusedGlobal
 
 STAND_IN_PREFIXES = ("vint_train.", "torch.nn.", "torch.optim.", "torchvision.", "efficientnet_pytorch.",
                      "warmup_scheduler.", "torch._C._nn.")
@@ -93,9 +93,12 @@ def _rebuild_parameter(data: Tensor, *_rest) -> Tensor:
     return data
 
 
-class _CheckpointUnpickler(pickle.Unpickler):
+class _CheckpointUnpickler(AllowListUnpickler):
+    """The project's allow-list unpickler (REAL_GLOBALS) with the tensor rebuilders, the storage classes and
+    stand-ins resolved before it."""
+
     def __init__(self, file, archive: zipfile.ZipFile, root: str):
-        super().__init__(file)
+        super().__init__(file, REAL_GLOBALS)
         self.archive, self.root = archive, root
         self.stand_ins: dict[str, type] = {}
 
@@ -108,13 +111,11 @@ class _CheckpointUnpickler(pickle.Unpickler):
             return _rebuild_parameter
         if module == "torch" and name in STORAGE_DTYPES:
             return _Storage(STORAGE_DTYPES[name])
-        if full in REAL_GLOBALS:
-            return super().find_class(module, name)
         if full.startswith(STAND_IN_PREFIXES):
             if full not in self.stand_ins:
                 self.stand_ins[full] = type(name, (StandIn,), {"torch_class": full})
             return self.stand_ins[full]
-        raise RefusedGlobal(full)
+        return super().find_class(module, name)  # REAL_GLOBALS, or RefusedGlobal
 
     def persistent_load(self, pid):
         if not (isinstance(pid, tuple) and len(pid) == 5 and pid[0] == "storage" and isinstance(pid[1], _Storage)):

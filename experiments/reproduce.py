@@ -331,10 +331,14 @@ def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
     positive success favour the first model."""
     predictions = dict(np.load(out / "offline_predictions.npz"))
     datasets = list(dict.fromkeys(k.split("/")[0] for k in predictions))
+    errors = {  # (dataset, model) -> per-sequence ADE of the first sample
+        (d, m): np.linalg.norm(predictions[f"{d}/{m}"][:, 0] - predictions[f"{d}/labels_m"], axis=-1).mean(-1)
+        for d in datasets for m in MODELS + ("straight",)
+    }
 
     def ade(dataset: str, model: str, subset: str | None = None) -> np.ndarray:
-        errors = np.linalg.norm(predictions[f"{dataset}/{model}"][:, 0] - predictions[f"{dataset}/labels_m"], axis=-1).mean(-1)
-        return errors if subset is None else errors[predictions[f"{dataset}/subset/{subset}"]]
+        per_sequence = errors[dataset, model]
+        return per_sequence if subset is None else per_sequence[predictions[f"{dataset}/subset/{subset}"]]
 
     columns = [(d, None) for d in datasets] + [(office, "obstacle_ahead")]
     rows = list(PAIRS) + [(m, "straight") for m in MODELS]
@@ -351,7 +355,8 @@ def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
     lines += ["", "Sequences per column: " + ", ".join(f"{k} {n}" for k, n in counts.items()) + "."]
 
     for localization in (GROUND_TRUTH,) + ((LEARNED,) if learned_localization else ()):
-        scenarios = [(s, "success") for s in TABLE1_SCENARIOS[:2] + TABLE3_SCENARIOS] + [("long_range", "interventions")]
+        scenarios = [(s, "success") for s in ("basic_obstacle", "dynamic_corridor") + TABLE3_SCENARIOS]
+        scenarios.append(("long_range", "interventions"))
         lines += ["", f"## Closed loop ({localization.replace('_', ' ')} localisation): per-trial success "
                       "(1 / 0) and long_range interventions, first model minus second", "",
                   "| first - second | " + " | ".join(f"{s} {k}" for s, k in scenarios) + " |",

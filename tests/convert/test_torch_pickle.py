@@ -6,12 +6,12 @@ import types
 
 import numpy as np
 import pytest
+import torch
 
 from convert.torch_pickle import CheckpointReadError, read_model_state_dict
 from tests.conftest import reference_state_dict
 from tests.test_safe_pickle import KINDS, Payload, global_name
 
-torch = pytest.importorskip("torch")
 
 PUBLIC_MODULE = "vint_train.models.gnm.gnm"
 

@@ -135,6 +135,7 @@ def test_every_reference_array_within_tolerance(ref):
         assert np.abs(ref[f"bnstats_{name}"] - ref[name]).max() > 100 * TOLERANCES[name], name
 
 
+@pytest.mark.slow  # the full ViNT's gradient compiles for about a minute; CI runs it after the default set
 def test_the_loss_block_and_its_gradients_match_the_reference(ref):
     rows = vint_loss_parity_rows(ref)
     assert len({k.split("[")[0] for k in rows if k.startswith("loss_grad__")}) == 16
