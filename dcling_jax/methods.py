@@ -25,6 +25,7 @@ from collections.abc import Callable
 
 import flax.linen as nn
 import jax
+import jax.extend
 import numpy as np
 from flax import traverse_util
 
@@ -59,10 +60,33 @@ class Method:
 
     def init(self, config: NomadConfig, key: jax.Array, nomad_params: dict | None = None) -> dict:
         """Fresh parameters with `nomad_params`, the pre-trained NoMaD, put in place; without it, the fresh NoMaD
-        part. Either way the copies start equal to the NoMaD part."""
+        part. Either way the copies start equal to the NoMaD part.
+
+        Only the leaves that nothing replaces are drawn: the model's initialisation is traced once and the
+        compiled program keeps just their outputs (XLA drops the rest), so a fine-tuning start does not compile
+        NoMaD's whole initialisation (tens of seconds on a CPU) to throw it away. Each leaf's value is the one the
+        full initialisation gives.
+        """
         obs, goal, mask, actions, step = example_inputs(config)
         depth = obs[..., 0] if self.needs_depth else None
-        params = jax.tree.map(np.asarray, jax.jit(self.model(config).init)(key, obs, goal, mask, actions, step, depth)["params"])
+        model = self.model(config)
+        traced, shapes = jax.make_jaxpr(
+            lambda k: model.init(k, obs, goal, mask, actions, step, depth)["params"], return_shape=True
+        )(key)
+        paths, treedef = jax.tree_util.tree_flatten_with_path(shapes)
+        replaced = self.copies + ((self.nomad_prefix,) if nomad_params is not None else ())
+        fresh = [i for i, (path, _) in enumerate(paths)
+                 if not any(tuple(k.key for k in path[: len(p)]) == p for p in replaced)]
+        leaves = [leaf for _, leaf in paths]  # shapes only, until drawn or replaced
+        if fresh:
+            def draw(k):
+                outputs = jax.extend.core.jaxpr_as_fun(traced)(k)
+                return [outputs[i] for i in fresh]
+
+            drawn = jax.jit(draw)(key)
+            for i, value in zip(fresh, drawn):
+                leaves[i] = np.asarray(value)
+        params = jax.tree.unflatten(treedef, leaves)
         if nomad_params is None:
             nomad_params = _subtree(params, self.nomad_prefix)
         params = _replace_subtree(params, self.nomad_prefix, nomad_params, self.name, partial_ok=False)

@@ -10,7 +10,7 @@ Without --checkpoint the weights are random (timing does not depend on them). Fr
 The first call (tracing + XLA compilation) is reported as `compile_s`; then the median, min and max wall time
 of `--calls` calls, and the median process CPU time per call (on a shared machine wall time also measures
 the neighbours). One JSON line per measurement. Targets on a 2-core CPU: (a) <= 90 ms, (b) <= 230 ms
-(the public PyTorch code: 0.27 s and 0.68 s).
+(the public PyTorch code, same run: `experiments/bench_public.py`).
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import re
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,9 +23,10 @@ from hypothesis import strategies as st
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.diffusion import ddpm_schedule
-from dcling_jax.methods import get_method
+from dcling_jax.methods import Method, get_method
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.models import dcling, early_fusion
+from dcling_jax.models.nomad import example_inputs
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.unet1d import block_widths
 from dcling_jax.training.loss import LossConfig
@@ -139,6 +141,36 @@ def test_dcling_init_puts_nomad_in_both_branches_and_zeroes_every_projection(dcl
     in_channels = 3 if name == "dcling_rgb" else 4
     np.testing.assert_array_equal(flat["rgbd_input/kernel"], np.eye(in_channels, 3))
     assert not np.any(flat["rgbd_input/bias"])
+
+
+class _Adapter(nn.Module):
+    """A toy method's model with NoMaD's init signature: a NoMaD part, its copy and a fresh layer."""
+
+    config: NomadConfig
+
+    @nn.compact
+    def __call__(self, obs, goal, mask, actions, step, depth=None):
+        return nn.Dense(3, name="nomad")(actions) + nn.Dense(3, name="copy")(actions) + nn.Dense(3, name="fresh")(actions)
+
+
+def test_init_draws_only_the_unreplaced_leaves_and_draws_them_as_the_full_initialisation():
+    """`Method.init` compiles only the leaves nothing replaces; they equal the full initialisation's bitwise."""
+    method = Method("toy", _Adapter, ((r".*", "trainable"),), needs_depth=False, nomad_prefix=("nomad",),
+                    copies=(("copy",),))
+    key = jax.random.key(4, impl="rbg")
+    full = jax.device_get(jax.jit(_Adapter(TINY).init)(key, *example_inputs(TINY))["params"])
+    given = jax.tree.map(lambda x: np.full_like(x, 7.0), full["nomad"])
+
+    params = method.init(TINY, key, given)
+    np.testing.assert_array_equal(params["fresh"]["kernel"], full["fresh"]["kernel"])
+    assert np.any(params["fresh"]["kernel"])
+    for part in ("nomad", "copy"):
+        jax.tree.map(np.testing.assert_array_equal, params[part], given)
+
+    scratch = method.init(TINY, key)  # no NoMaD given: its part drawn too, and copied
+    for part in ("nomad", "fresh"):
+        jax.tree.map(np.testing.assert_array_equal, scratch[part], full[part])
+    jax.tree.map(np.testing.assert_array_equal, scratch["copy"], full["nomad"])
 
 
 def recording(tx: optax.GradientTransformation) -> optax.GradientTransformation:

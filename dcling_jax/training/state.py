@@ -25,14 +25,19 @@ class TrainState:
 
     @classmethod
     def create(cls, trainable: dict, tx: optax.GradientTransformation, seed: int) -> "TrainState":
-        trainable = jax.tree.map(jnp.asarray, trainable)
-        return cls(
-            step=jnp.zeros((), jnp.int32),
-            trainable=trainable,
-            ema=jax.tree.map(jnp.copy, trainable),
-            opt_state=tx.init(trainable),
-            rng=jax.random.key_data(jax.random.key(seed)),
-        )
+        """The state before the first step, built by one compiled program (outside `jit` every `jnp` call compiles
+        a program of its own, one per leaf shape: hundreds for NoMaD's tree)."""
+
+        def build(trainable):
+            return cls(
+                step=jnp.zeros((), jnp.int32),
+                trainable=trainable,
+                ema=jax.tree.map(jnp.copy, trainable),
+                opt_state=tx.init(trainable),
+                rng=jax.random.key_data(jax.random.key(seed)),
+            )
+
+        return jax.jit(build)(trainable)
 
     def step_key(self) -> jax.Array:
         """The PRNG key of the current step: fold_in(base key, step). Same seed and step -> same draws."""
