@@ -76,7 +76,7 @@ def _read_training_run(path: Path) -> PolicyCheckpoint:
             "folders); give the folder `dcling convert` or `dcling train --workdir` wrote"
         )
     with Checkpointer(path, save_every_steps=1, keep=1, metadata={}) as checkpointer:
-        restored = checkpointer.restore_latest(set_aside=False)
+        restored = checkpointer.restore_latest(set_aside=False, weights_only=True)
     for key in ("method", "model", "action_stats"):
         if key not in restored.metadata:
             raise CheckpointError(f"checkpoint {path}/{restored.step}: metadata lacks {key!r}; was it written by `dcling train`?")

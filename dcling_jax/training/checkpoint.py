@@ -123,8 +123,13 @@ class Checkpointer:
             ocp.multihost.sync_global_processes("dcling_checkpoint_checksums")
         return saved
 
-    def restore_latest(self, state=None, frozen=None, data_iterator=None, *, set_aside: bool = True) -> Restored | None:
+    def restore_latest(
+        self, state=None, frozen=None, data_iterator=None, *, set_aside: bool = True, weights_only: bool = False
+    ) -> Restored | None:
         """Restore the newest checkpoint that restores cleanly; None if the directory holds none.
+
+        `weights_only`: the state's `ema` and the frozen tree only, as numpy arrays (what a policy or `--init`
+        reads), without the trainable copy and the optimiser's two moments: a quarter of the state's arrays.
 
         `state` / `frozen`: pytrees whose structure, shapes, dtypes and shardings the restored arrays take (None:
         plain nested dicts of arrays, as saved). `data_iterator`: a fresh grain iterator whose position is set
@@ -139,7 +144,7 @@ class Checkpointer:
         for step in sorted(self._manager.all_steps(), reverse=True):
             try:
                 verify_checksums(self.directory / str(step))
-                restored = self._restore(step, state, frozen, data_iterator)
+                restored = self._restore(step, state, frozen, data_iterator, weights_only)
             except Exception as err:  # noqa: BLE001 - any failure to read a checkpoint is reported the same way
                 reason = _short_reason(err)
                 log.warning("checkpoint %s/%d cannot be restored (%s); trying an older one", self.directory, step, reason)
@@ -162,8 +167,12 @@ class Checkpointer:
             )
         return None
 
-    def _restore(self, step: int, state, frozen, data_iterator):
+    def _restore(self, step: int, state, frozen, data_iterator, weights_only: bool = False):
         items = {"state": ocp.args.StandardRestore(_abstract(state)), "metadata": ocp.args.JsonRestore()}
+        if weights_only:
+            ema = ocp.PyTreeCheckpointHandler().metadata(self.directory / str(step) / "state").tree["ema"]
+            as_numpy = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), ema)
+            items["state"] = ocp.args.PyTreeRestore(item={"ema": ema}, restore_args={"ema": as_numpy}, partial_restore=True)
         if (self.directory / str(step) / "frozen").is_dir():
             items["frozen"] = ocp.args.StandardRestore(_abstract(frozen))
         elif jax.tree.leaves(frozen):

@@ -57,6 +57,20 @@ def test_restore_without_templates_gives_the_arrays_as_saved(tmp_path):
     np.testing.assert_array_equal(restored.frozen["rgb"]["w"], _frozen(3)["rgb"]["w"])
 
 
+def test_weights_only_restores_the_ema_and_the_frozen_tree_as_numpy(tmp_path):
+    """What a policy reads: the state's `ema` alone (not the trainable copy or the optimiser), and the frozen tree."""
+    state = _state(3)
+    state["ema"] = jax.tree.map(lambda x: x + 1.0, state["params"])  # distinct from the trainable copy
+    with Checkpointer(tmp_path, 1, 1, {}) as ckpt:
+        ckpt.save(3, state, _frozen(3))
+    with Checkpointer(tmp_path, 1, 1, {}) as ckpt:
+        restored = ckpt.restore_latest(set_aside=False, weights_only=True)
+    assert set(restored.state) == {"ema"}
+    assert all(isinstance(x, np.ndarray) for x in jax.tree.leaves(restored.state))
+    _assert_same(restored.state["ema"], state["ema"])
+    _assert_same(restored.frozen, _frozen(3))
+
+
 def test_an_empty_directory_restores_nothing(tmp_path):
     with Checkpointer(tmp_path, 1, 1, {}) as ckpt:
         assert ckpt.restore_latest(_state(0), _frozen(0)) is None
