@@ -141,13 +141,13 @@ def torch_worker(args) -> dict:
 
 def jax_worker(args, method_name: str) -> dict:
     import jax
+    from bench_inference import random_policy  # this script's folder
 
     from dcling_jax.actions import NOMAD_ACTION_STATS
     from dcling_jax.data.synthetic import random_batch
     from dcling_jax.diffusion import ddpm_schedule
     from dcling_jax.methods import get_method
     from dcling_jax.models.config import NomadConfig
-    from dcling_jax.navigation.policy import Policy
     from dcling_jax.navigation.topomap import Navigator
     from dcling_jax.training.loss import LossConfig
     from dcling_jax.training.optim import adamw
@@ -169,8 +169,7 @@ def jax_worker(args, method_name: str) -> dict:
 
     cases = {"train": train}
     if method_name == "nomad_ft":  # inference: NoMaD's, whichever method trained it
-        nomad = get_method("nomad")
-        policy = Policy(nomad, config, nomad.random_params(config, seed=0), NOMAD_ACTION_STATS)
+        policy = random_policy(config)
         rng = np.random.default_rng(0)
         obs = rng.integers(0, 256, (config.num_obs_frames, IMAGE, IMAGE, 3), dtype=np.uint8)
         topomap = rng.integers(0, 256, (20, IMAGE, IMAGE, 3), dtype=np.uint8)

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -459,19 +460,12 @@ def main(argv=None) -> int:
         save_config(out, "pretrain", pretrain_cfg)
         stages.run("pretrain", lambda: fit(pretrain_cfg, runs / "pretrain"))
         init_path = runs / "pretrain" / "checkpoints"
-    nomad_params = None
+    pretrained = functools.cache(lambda: load_init(init_path, model_cfg))  # read once, when first needed
     for m, cfg in finetune_cfgs.items():
         save_config(out, m, cfg)
+        stages.run(f"finetune/{m}", lambda cfg=cfg, m=m: fit(cfg, runs / m, pretrained()))
 
-        def finetune(cfg=cfg, m=m):
-            nonlocal nomad_params
-            if nomad_params is None:
-                nomad_params = load_init(init_path, model_cfg)
-            fit(cfg, runs / m, nomad_params)
-
-        stages.run(f"finetune/{m}", finetune)
-
-    policies = load_policies(init_path, model_cfg, finetune_cfgs[FINETUNE_METHODS[0]], runs)
+    policies = load_policies(pretrained(), model_cfg, finetune_cfgs[FINETUNE_METHODS[0]], runs)
     specs = finetune_cfgs[FINETUNE_METHODS[0]].dataset_specs()
     office = specs[0].name
     stages.run("offline", lambda: offline_stage(out, policies, specs, scale.offline, seed))
@@ -501,15 +495,14 @@ def main(argv=None) -> int:
     return 0
 
 
-def load_policies(init_path: Path, model_cfg, finetune_cfg, runs: Path) -> dict:
-    """Zero-shot NoMaD (the pre-trained model) and the four fine-tuned models, as navigation Policies."""
+def load_policies(nomad_params: dict, model_cfg, finetune_cfg, runs: Path) -> dict:
+    """Zero-shot NoMaD (the pre-trained parameters) and the four fine-tuned models, as navigation Policies."""
     from dcling_jax.methods import get_method
     from dcling_jax.navigation.policy import Policy
-    from dcling_jax.weights import load_init
 
     # The network of zero-shot NoMaD is nomad_ft's (the methods differ only in what trains), so it shares the
     # fine-tuned NoMaD's compiled functions.
-    zero_shot = Policy(get_method("nomad_ft"), model_cfg, load_init(init_path, model_cfg), finetune_cfg.action_stats(),
+    zero_shot = Policy(get_method("nomad_ft"), model_cfg, nomad_params, finetune_cfg.action_stats(),
                        finetune_cfg.max_depth_m)
     return {ZERO_SHOT: zero_shot} | {m: Policy.from_checkpoint(runs / m / "checkpoints") for m in FINETUNE_METHODS}
 

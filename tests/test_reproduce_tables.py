@@ -1,25 +1,21 @@
 """experiments/reproduce.py: its scale files read with every key checked; the closed-loop tables' reference
 rows, intervals, and the lower-bound mark."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.helpers.experiments import experiment_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def reproduce():
-    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "experiments" / "reproduce.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["reproduce"] = module  # the scale's dataclasses resolve their annotations through it
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules["reproduce"]
+    with experiment_script("reproduce") as module:
+        yield module
 
 
 @pytest.mark.parametrize("scale", ["smoke", "small", "full"])

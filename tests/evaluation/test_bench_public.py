@@ -2,23 +2,19 @@
 public model that is not this project's default NoMaD. (The benchmark itself needs the public checkouts and their
 packages, which the tests do not have; its figures are in BENCHMARKS.md.)"""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 import yaml
 
 from dcling_jax.models.config import NomadConfig
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers.experiments import experiment_script
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_public", ROOT / "experiments" / "bench_public.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    with experiment_script("bench_public") as module:
+        yield module
 
 
 def fake_checkout(root: Path, **changes) -> Path:

@@ -1,9 +1,7 @@
 """experiments/probe_distance.py: the ridge probes recover what the inputs carry, and the model probe reads the
 policy's own distances."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -13,19 +11,16 @@ import yaml
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.data.synthetic import write_synthetic_dataset
 from dcling_jax.models.store import ModelMeta, save_model
+from tests.helpers.experiments import experiment_script
 from tests.helpers.tiny import TINY
 
 pytestmark = pytest.mark.fast_compile  # plumbing, not numerics: XLA optimisation off (tests/helpers/compile_mode.py)
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 @pytest.fixture(scope="module")
 def probe():
-    spec = importlib.util.spec_from_file_location("probe_distance", ROOT / "experiments" / "probe_distance.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    with experiment_script("probe_distance") as module:
+        yield module
 
 
 @pytest.fixture(scope="module")
