@@ -204,4 +204,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from dcling_jax.host_memory import reuse_freed_memory
+
+    reuse_freed_memory()  # as the `dcling` command does
     main()

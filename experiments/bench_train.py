@@ -10,6 +10,9 @@ compile time is `lower(...).compile()` of the whole jitted train step; flops are
     python experiments/bench_train.py [--methods nomad_ft nomad_ef dcling] [--batch 32] [--steps 3]
         [--warmup 1] [--width-mult 1.0] [--image-size 96]
 
+Per step it also reports the minor page faults and the kernel's CPU time (medians; `resource.getrusage`): what
+the host allocator costs (`dcling_jax.host_memory`; `DCLING_REUSE_MEMORY=off` for glibc's defaults).
+
 Prints one row per method and the ratios of step time and memory to `nomad_ft` (the issue's target for
 D-CLING: at most 1.4x `nomad_ft`'s step time).
 """
@@ -59,12 +62,15 @@ def bench_one(name: str, batch: int, steps: int, warmup: int, width_mult: float,
     cost = train_step.cost_analysis()
     flops = float((cost[0] if isinstance(cost, list) else cost).get("flops", float("nan")))
 
-    times = []
+    times, faults, system_s = [], [], []
     for _ in range(warmup + steps):
-        start = time.perf_counter()
+        before, start = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
         state, metrics = train_step(frozen, state, data)
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - start)
+        after = resource.getrusage(resource.RUSAGE_SELF)
+        faults.append(after.ru_minflt - before.ru_minflt)
+        system_s.append(after.ru_stime - before.ru_stime)
     if not np.isfinite(float(metrics["loss"])):
         raise RuntimeError(f"{name}: the benchmark's loss is not finite ({float(metrics['loss'])})")
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -76,6 +82,8 @@ def bench_one(name: str, batch: int, steps: int, warmup: int, width_mult: float,
         "flops": flops,
         "step_s": statistics.median(times[warmup:]),
         "step_times_s": times,
+        "page_faults": statistics.median(faults[warmup:]),
+        "system_s": statistics.median(system_s[warmup:]),
         "peak_rss_gib": peak_kib / 2**20,
     }
 
@@ -109,10 +117,12 @@ def main() -> None:
 
     print(f"\nbatch {args.batch}, {args.image_size}x{args.image_size}, width/depth mult {args.width_mult}, "
           f"median of {args.steps} steps after {args.warmup} warm-up; peak = ru_maxrss of the method's process")
-    print(f"{'method':<10} {'trainable':>12} {'frozen':>12} {'compile s':>10} {'flops':>9} {'step s':>8} {'peak GiB':>9}")
+    print(f"{'method':<10} {'trainable':>12} {'frozen':>12} {'compile s':>10} {'flops':>9} {'step s':>8} "
+          f"{'faults':>8} {'system s':>9} {'peak GiB':>9}")
     for r in rows:
         print(f"{r['method']:<10} {r['trainable']:>12,} {r['frozen']:>12,} {r['compile_s']:>10.1f} "
-              f"{r['flops']:>9.2e} {r['step_s']:>8.2f} {r['peak_rss_gib']:>9.2f}")
+              f"{r['flops']:>9.2e} {r['step_s']:>8.2f} {r['page_faults']:>8.0f} {r['system_s']:>9.2f} "
+              f"{r['peak_rss_gib']:>9.2f}")
     base = next((r for r in rows if r["method"] == "nomad_ft"), None)
     if base is not None:
         for r in rows:
@@ -122,4 +132,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from dcling_jax.host_memory import reuse_freed_memory
+
+    reuse_freed_memory()  # as the `dcling` command does
     main()

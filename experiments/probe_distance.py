@@ -177,4 +177,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from dcling_jax.host_memory import reuse_freed_memory
+
+    reuse_freed_memory()  # as the `dcling` command does
     sys.exit(main())

@@ -3,7 +3,7 @@ and no import, at module level or inside a function, reaches a higher layer.
 
 The layers, lowest first (a module may import its own layer and those below it):
 
-- the package root, `errors` and `compilation_cache`: no project imports;
+- the package root, `errors`, `compilation_cache` and `host_memory`: no project imports;
 - `safe_pickle` and `config_reader` (the one reader of typed configs), then `actions` (waypoint normalisation, no model code);
 - `data/`, then `sim/`: arrays and files, no model code (a closed-loop episode takes the policy as a callable);
 - `nn/`, then `models/` (which composes `nn/`), then `convert/` (which needs `models/` for parameter shapes,
@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("dcling_jax", "convert")
 
 LAYERS = (
-    ("dcling_jax", "dcling_jax.errors", "dcling_jax.compilation_cache"),
+    ("dcling_jax", "dcling_jax.errors", "dcling_jax.compilation_cache", "dcling_jax.host_memory"),
     ("dcling_jax.safe_pickle", "dcling_jax.config_reader"),
     ("dcling_jax.actions",),
     ("dcling_jax.data",),

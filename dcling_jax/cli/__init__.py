@@ -3,7 +3,9 @@
 One module per command group (`convert` and `export-torch`, `export`, `data`, `train`, `eval`, `sim`), each with
 an `add_commands(subparsers)` function. Heavy imports happen inside the command handlers, so `dcling --help` is
 fast, imports no jax and works without the optional extras. The handlers that compile turn on the persistent
-compilation cache first (`dcling_jax.compilation_cache`).
+compilation cache first (`dcling_jax.compilation_cache`). `run` is the process's entry point (the `dcling`
+script, `python -m dcling_jax.cli`): it also keeps freed host memory for reuse (`dcling_jax.host_memory`) before
+anything starts JAX; `main` is the same command without that, for callers inside another program.
 """
 
 from __future__ import annotations
@@ -37,6 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as err:
         print(f"{parser_prog(args)}: {err}", file=sys.stderr)
         return 2
+
+
+def run() -> None:
+    """The `dcling` process: host memory kept for reuse, then `main` on sys.argv."""
+    from dcling_jax.host_memory import reuse_freed_memory
+
+    reuse_freed_memory()
+    sys.exit(main())
 
 
 def parser_prog(args: argparse.Namespace) -> str:
