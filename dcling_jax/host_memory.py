@@ -5,8 +5,9 @@ NoMaD's train step at batch 32) and frees it at the end. glibc serves a request 
 and returns it with `munmap`, so every call faults about a million new pages in: a third of the train step's
 CPU time was the kernel's (BENCHMARKS.md, "Host memory"). `reuse_freed_memory()` tells glibc to serve every
 thread from one heap that is never given back (`mallopt`: one arena, no mmap, no trimming), so from the second
-call on a program reuses the pages of the first. The peak resident size is unchanged: it is the largest call's,
-which a training process holds anyway.
+call on a program mostly reuses the pages of the first (now and then, in a process's first calls, a small
+allocation splits a freed temporary and the heap grows by one more). The peak resident size stays about the same
+(6.65 GiB against 6.72 GiB for that train step): the largest call's, which a training process holds anyway.
 
 It is process-wide and must run before JAX starts its threads (before the first computation); the `dcling`
 command and the experiments' scripts call it first. `DCLING_REUSE_MEMORY=off` keeps glibc's defaults. Elsewhere

@@ -1,6 +1,6 @@
-"""`host_memory.reuse_freed_memory`: a compiled program's temporaries stop costing fresh pages from its second
-call on, and `DCLING_REUSE_MEMORY=off` keeps glibc's defaults. Each case is its own process (the setting is
-process-wide); page faults are the kernel's count (`ru_minflt`)."""
+"""`host_memory.reuse_freed_memory`: after its first call a compiled program's temporaries mostly reuse pages
+instead of faulting in fresh ones, and `DCLING_REUSE_MEMORY=off` keeps glibc's defaults. Each case is its own
+process (the setting is process-wide); page faults are the kernel's count (`ru_minflt`)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 
 from dcling_jax.host_memory import ENV_VAR
 
-# A program with 132 MiB of temporaries, two 64 MiB running sums (glibc serves anything above 32 MiB with its own mmap).
+# A program with 132 MiB of temporaries, two 64 MiB running sums (glibc mmaps anything above 32 MiB by default).
 CHILD = """
 import json, resource
 from dcling_jax.host_memory import reuse_freed_memory
