@@ -206,5 +206,5 @@ def main() -> None:
 if __name__ == "__main__":
     from dcling_jax.host_memory import reuse_freed_memory
 
-    reuse_freed_memory()  # as the `dcling` command does
+    reuse_freed_memory()  # with DCLING_REUSE_MEMORY=on, as the `dcling` command does
     main()

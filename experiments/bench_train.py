@@ -11,7 +11,7 @@ compile time is `lower(...).compile()` of the whole jitted train step; flops are
         [--warmup 1] [--width-mult 1.0] [--image-size 96]
 
 Per step it also reports the minor page faults and the kernel's CPU time (medians; `resource.getrusage`): what
-the host allocator costs (`dcling_jax.host_memory`; `DCLING_REUSE_MEMORY=off` for glibc's defaults).
+the host allocator costs (`DCLING_REUSE_MEMORY=on` for `dcling_jax.host_memory`'s settings).
 
 Prints one row per method and the ratios of step time and memory to `nomad_ft` (the issue's target for
 D-CLING: at most 1.4x `nomad_ft`'s step time).
@@ -134,5 +134,5 @@ def main() -> None:
 if __name__ == "__main__":
     from dcling_jax.host_memory import reuse_freed_memory
 
-    reuse_freed_memory()  # as the `dcling` command does
+    reuse_freed_memory()  # with DCLING_REUSE_MEMORY=on, as the `dcling` command does
     main()

@@ -561,5 +561,5 @@ def diversity_stage(out: Path, policies: dict, spec, count: int, seed: int) -> N
 if __name__ == "__main__":
     from dcling_jax.host_memory import reuse_freed_memory
 
-    reuse_freed_memory()  # as the `dcling` command does
+    reuse_freed_memory()  # with DCLING_REUSE_MEMORY=on, as the `dcling` command does
     sys.exit(main())

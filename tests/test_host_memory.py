@@ -1,5 +1,5 @@
 """`host_memory.reuse_freed_memory`: after its first call a compiled program's temporaries mostly reuse pages
-instead of faulting in fresh ones, and `DCLING_REUSE_MEMORY=off` keeps glibc's defaults. Each case is its own
+instead of faulting in fresh ones with `DCLING_REUSE_MEMORY=on`, and glibc's defaults stay without it. Each case is its own
 process (the setting is process-wide); page faults are the kernel's count (`ru_minflt`)."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import jax, jax.numpy as jnp
 x, w = jnp.ones((65536, 256)), jnp.full((256, 256), 1e-3)
 f = jax.jit(lambda x, w: jnp.cumsum(jnp.cumsum(x @ w, axis=0)[::-1], axis=0).sum())
 faults = []
-for _ in range(8):
+for _ in range(24):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     f(x, w).block_until_ready()
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
@@ -46,12 +46,12 @@ def run_child(**env) -> dict:
 
 @glibc_only
 def test_a_programs_temporaries_reuse_the_pages_of_its_first_call():
-    default = run_child(**{ENV_VAR: "off"})
+    default = run_child(**{ENV_VAR: ""})
     assert not default["applied"]
     assert min(default["faults"][1:]) > TEMP_PAGES / 2, default  # fresh pages for every call
 
-    kept = run_child(**{ENV_VAR: ""})
+    kept = run_child(**{ENV_VAR: "on"})
     assert kept["applied"]
     # Most calls touch no new page; now and then a small allocation splits a freed temporary and the heap grows
-    # by one more (a few times in a process's first calls: 0-3 of these 7, measured).
+    # by one more (measured: 1 to 9 of 29 calls, most of them among the first 10).
     assert sum(kept["faults"][1:]) < sum(default["faults"][1:]) / 3, (kept, default)

@@ -4,8 +4,9 @@ One module per command group (`convert` and `export-torch`, `export`, `data`, `t
 an `add_commands(subparsers)` function. Heavy imports happen inside the command handlers, so `dcling --help` is
 fast, imports no jax and works without the optional extras. The handlers that compile turn on the persistent
 compilation cache first (`dcling_jax.compilation_cache`). `run` is the process's entry point (the `dcling`
-script, `python -m dcling_jax.cli`): it also keeps freed host memory for reuse (`dcling_jax.host_memory`) before
-anything starts JAX; `main` is the same command without that, for callers inside another program.
+script, `python -m dcling_jax.cli`): with DCLING_REUSE_MEMORY=on it first keeps freed host memory for reuse
+(`dcling_jax.host_memory`), before anything starts JAX; `main` is the same command without that, for callers
+inside another program.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    """The `dcling` process: host memory kept for reuse, then `main` on sys.argv."""
+    """The `dcling` process: host memory kept for reuse if DCLING_REUSE_MEMORY=on, then `main` on sys.argv."""
     from dcling_jax.host_memory import reuse_freed_memory
 
     reuse_freed_memory()
