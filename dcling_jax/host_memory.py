@@ -1,20 +1,23 @@
-"""Keep the memory a compiled program frees for its next call (glibc's malloc on Linux).
+"""Host memory for XLA's CPU runtime (glibc's malloc on Linux): huge pages by default, freed memory kept on request.
 
 XLA's CPU runtime allocates one buffer for all of a program's temporaries on every call (about 3.9 GB for
 NoMaD's train step at batch 32) and frees it at the end. glibc serves a request that large with a fresh `mmap`
-and returns it with `munmap`, so every call faults about a million new pages in: a third of the train step's
-CPU time was the kernel's (BENCHMARKS.md, "Host memory"). `reuse_freed_memory()` tells glibc to serve every
-thread from one heap that is never given back (`mallopt`: one arena, no mmap, no trimming), so from the second
-call on a program mostly reuses the pages of the first: that train step takes 2.37 s instead of 3.10 s.
+and returns it with `munmap`, so every call faults about a million new 4 KiB pages in: a third of the train
+step's CPU time was the kernel's (BENCHMARKS.md, "Host memory"). Two remedies, both process-wide:
 
-The price is memory. A freed buffer stays with the process, and a smaller program that runs in between (the
-validation step) takes part of the train step's freed buffer, so the heap grows by one more train-step buffer
-before it settles: the resident size is about the sum of the temporaries of the programs that alternate, not the
-largest one (10.2 GiB against 6.7 GiB for a full-size fit loop with validation). Hence it is opt in:
-`DCLING_REUSE_MEMORY=on`, read by the `dcling` command and the experiments' scripts, which call this first.
+- `use_huge_pages()`, the default: glibc asks for transparent huge pages for the memory it maps
+  (`GLIBC_TUNABLES=glibc.malloc.hugetlb=1`), so the same buffer takes 512 times fewer faults: that train step
+  2.48 s instead of 3.39 s, the same peak memory. glibc reads the setting only when a process starts, so the
+  function starts the process again with it (`os.execve` of the same command line, same pid) when it is not set
+  yet; `DCLING_HUGE_PAGES=off` keeps the process as it is. Where the kernel offers no huge pages it changes nothing.
+- `reuse_freed_memory()`, opt in with `DCLING_REUSE_MEMORY=on`: one arena, no mmap, no trimming (`mallopt`), so a
+  program reuses the pages of its first call: 2.37 s instead of 3.10 s. The price is memory: a smaller program
+  that runs in between (the validation step) takes part of the train step's freed buffer and the heap grows by one
+  more, so the process holds about the sum of the temporaries of the programs that alternate, not the largest
+  (10.2 GiB against 6.9 GiB for a full-size fit loop with validation). It must run before JAX starts its threads.
 
-It is process-wide and must run before JAX starts its threads (before the first computation). Elsewhere than
-glibc (macOS, musl) it does nothing.
+`configure_process()` does both, first thing in the `dcling` command and the experiments' scripts. Off glibc
+(macOS, musl) nothing changes.
 """
 
 from __future__ import annotations
@@ -22,9 +25,12 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import platform
 import sys
 
 ENV_VAR = "DCLING_REUSE_MEMORY"
+HUGE_PAGES_ENV_VAR = "DCLING_HUGE_PAGES"
+HUGE_PAGES_TUNABLE = "glibc.malloc.hugetlb=1"
 # mallopt parameters, from glibc's malloc.h
 M_TRIM_THRESHOLD = -1
 M_MMAP_MAX = -4
@@ -43,3 +49,34 @@ def reuse_freed_memory() -> bool:
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     return all(mallopt(param, value) == 1 for param, value in _SETTINGS)
+
+
+def huge_pages_environment(environ) -> dict | None:
+    """The environment to start this process again in for huge pages, or None where it needs no restart (already
+    set, DCLING_HUGE_PAGES=off, not glibc, or no command line to restart)."""
+    tunables = environ.get("GLIBC_TUNABLES", "")
+    if (
+        environ.get(HUGE_PAGES_ENV_VAR, "").strip().lower() == "off"
+        or "glibc.malloc.hugetlb" in tunables
+        or not (sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc")
+        or not getattr(sys, "orig_argv", None)
+    ):
+        return None
+    return {**environ, "GLIBC_TUNABLES": ":".join(filter(None, (tunables, HUGE_PAGES_TUNABLE)))}
+
+
+def use_huge_pages() -> None:
+    """Start this process again with glibc's huge pages for mapped memory, unless `huge_pages_environment` says no.
+    Call it first thing in a program's entry point (nothing is lost: nothing has run yet)."""
+    environ = huge_pages_environment(os.environ)
+    if environ is not None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], environ)
+
+
+def configure_process() -> None:
+    """What the `dcling` command and the experiments' scripts do first: huge pages (restarting the process if
+    needed), then the opt-in reuse of freed memory."""
+    use_huge_pages()
+    reuse_freed_memory()

@@ -26,10 +26,11 @@ of a case is reported apart (`first`: compilation for JAX, allocator warm-up for
 
 torch runs with `--threads` intra-op threads and OMP_WAIT_POLICY=PASSIVE, so its idle threads do not spin while
 another side works. The `torchvision` that the public nomad_vint.py imports without using is a stand-in module.
-With DCLING_REUSE_MEMORY=on ours keeps the host memory a program frees for its next call, as the `dcling`
-command then does (`dcling_jax.host_memory`), and the public side keeps glibc's defaults, as its own scripts do.
-To give it the same allocator settings, also set MALLOC_ARENA_MAX=1 MALLOC_MMAP_MAX_=0
-MALLOC_TRIM_THRESHOLD_=68719476736 (every worker inherits the environment). Ratios are public / ours, of the
+Our workers set up host memory as the `dcling` command does (`dcling_jax.host_memory`: huge pages for malloc's
+mapped memory, and with DCLING_REUSE_MEMORY=on freed memory kept); the public side keeps glibc's defaults, as its
+own scripts do. To give it the same settings, put them in the environment of this script, which every worker
+inherits: GLIBC_TUNABLES=glibc.malloc.hugetlb=1, and for the reuse MALLOC_ARENA_MAX=1 MALLOC_MMAP_MAX_=0
+MALLOC_TRIM_THRESHOLD_=68719476736. Ratios are public / ours, of the
 minimum and of the median over the repeats.
 """
 
@@ -144,9 +145,9 @@ def torch_worker(args) -> dict:
 
 
 def jax_worker(args, method_name: str) -> dict:
-    from dcling_jax.host_memory import reuse_freed_memory
+    from dcling_jax.host_memory import configure_process
 
-    reuse_freed_memory()  # with DCLING_REUSE_MEMORY=on, as the `dcling` command does
+    configure_process()  # as the `dcling` command does (only here: the public side keeps its environment)
     import jax
     from bench_inference import random_policy  # this script's folder
 

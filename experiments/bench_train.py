@@ -132,7 +132,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from dcling_jax.host_memory import reuse_freed_memory
+    from dcling_jax.host_memory import configure_process
 
-    reuse_freed_memory()  # with DCLING_REUSE_MEMORY=on, as the `dcling` command does
+    configure_process()  # as the `dcling` command does
     main()

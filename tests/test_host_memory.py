@@ -1,6 +1,7 @@
-"""`host_memory.reuse_freed_memory`: after its first call a compiled program's temporaries mostly reuse pages
-instead of faulting in fresh ones with `DCLING_REUSE_MEMORY=on`, and glibc's defaults stay without it. Each case is its own
-process (the setting is process-wide); page faults are the kernel's count (`ru_minflt`)."""
+"""`host_memory`: the `dcling` process restarts itself once with glibc's huge pages (same pid, one command run);
+with `DCLING_REUSE_MEMORY=on` a compiled program's temporaries mostly reuse pages after its first call instead of
+faulting in fresh ones, and glibc's defaults stay without it. Each case is its own process (the settings are
+process-wide); page faults are the kernel's count (`ru_minflt`)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import sys
 
 import pytest
 
-from dcling_jax.host_memory import ENV_VAR
+from dcling_jax.host_memory import ENV_VAR, HUGE_PAGES_ENV_VAR, HUGE_PAGES_TUNABLE, huge_pages_environment
 
 # A program with 132 MiB of temporaries, two 64 MiB running sums (glibc mmaps anything above 32 MiB by default).
 CHILD = """
@@ -36,9 +37,13 @@ glibc_only = pytest.mark.skipif(
 )
 
 
+def without_tunables() -> dict:
+    return {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", HUGE_PAGES_ENV_VAR)}
+
+
 def run_child(**env) -> dict:
     done = subprocess.run(
-        [sys.executable, "-c", CHILD], env={**os.environ, **env}, capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", CHILD], env={**without_tunables(), **env}, capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -55,3 +60,35 @@ def test_a_programs_temporaries_reuse_the_pages_of_its_first_call():
     # Most calls touch no new page; now and then a small allocation splits a freed temporary and the heap grows
     # by one more (measured: 1 to 9 of 29 calls, most of them among the first 10).
     assert sum(kept["faults"][1:]) < sum(default["faults"][1:]) / 3, (kept, default)
+
+
+@glibc_only
+def test_huge_pages_join_the_users_tunables_and_are_asked_for_once():
+    assert huge_pages_environment({})["GLIBC_TUNABLES"] == HUGE_PAGES_TUNABLE
+    mine = {"GLIBC_TUNABLES": "glibc.malloc.arena_max=2", "HOME": "/h"}
+    joined = {"GLIBC_TUNABLES": f"glibc.malloc.arena_max=2:{HUGE_PAGES_TUNABLE}", "HOME": "/h"}
+    assert huge_pages_environment(mine) == joined
+    assert huge_pages_environment({"GLIBC_TUNABLES": "glibc.malloc.hugetlb=0"}) is None  # the user's choice stands
+    assert huge_pages_environment({HUGE_PAGES_ENV_VAR: "off"}) is None
+
+
+# The `dcling` entry point with its command replaced by one that reports the process's tunables and pid.
+ENTRY = """
+import os, sys
+import dcling_jax.cli as cli
+cli.main = lambda: print(os.getpid(), os.environ.get("GLIBC_TUNABLES"), flush=True) or 0
+cli.run()
+"""
+
+
+@glibc_only
+def test_the_dcling_process_restarts_once_with_huge_pages_and_keeps_its_pid():
+    env = without_tunables()
+    child = subprocess.Popen([sys.executable, "-c", ENTRY], env=env, stdout=subprocess.PIPE, text=True)
+    lines = child.communicate(timeout=120)[0].splitlines()
+    assert child.returncode == 0
+    assert lines == [f"{child.pid} {HUGE_PAGES_TUNABLE}"]  # one command run, in the same process
+
+    off = subprocess.run([sys.executable, "-c", ENTRY], env={**env, HUGE_PAGES_ENV_VAR: "off"}, capture_output=True,
+                         text=True, timeout=120)
+    assert off.stdout.split()[1:] == ["None"]

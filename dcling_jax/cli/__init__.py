@@ -4,9 +4,9 @@ One module per command group (`convert` and `export-torch`, `export`, `data`, `t
 an `add_commands(subparsers)` function. Heavy imports happen inside the command handlers, so `dcling --help` is
 fast, imports no jax and works without the optional extras. The handlers that compile turn on the persistent
 compilation cache first (`dcling_jax.compilation_cache`). `run` is the process's entry point (the `dcling`
-script, `python -m dcling_jax.cli`): with DCLING_REUSE_MEMORY=on it first keeps freed host memory for reuse
-(`dcling_jax.host_memory`), before anything starts JAX; `main` is the same command without that, for callers
-inside another program.
+script, `python -m dcling_jax.cli`): it first sets up host memory for XLA's CPU runtime (`dcling_jax.host_memory`:
+huge pages, restarting the process once to turn them on; freed memory kept with DCLING_REUSE_MEMORY=on), before
+anything starts JAX; `main` is the same command without that, for callers inside another program.
 """
 
 from __future__ import annotations
@@ -43,10 +43,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    """The `dcling` process: host memory kept for reuse if DCLING_REUSE_MEMORY=on, then `main` on sys.argv."""
-    from dcling_jax.host_memory import reuse_freed_memory
+    """The `dcling` process: host memory set up (`host_memory.configure_process`), then `main` on sys.argv."""
+    from dcling_jax.host_memory import configure_process
 
-    reuse_freed_memory()
+    configure_process()
     sys.exit(main())
 
 
