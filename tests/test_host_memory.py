@@ -10,6 +10,7 @@ import os
 import platform
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -37,6 +38,14 @@ glibc_only = pytest.mark.skipif(
 )
 
 
+def thp_always() -> bool:
+    """Whether the kernel gives every mapping huge pages already (then no call takes 4 KiB faults to count)."""
+    try:
+        return "[always]" in Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text()
+    except OSError:
+        return False
+
+
 def without_tunables() -> dict:
     return {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", HUGE_PAGES_ENV_VAR)}
 
@@ -50,6 +59,7 @@ def run_child(**env) -> dict:
 
 
 @glibc_only
+@pytest.mark.skipif(thp_always(), reason="transparent huge pages are 'always' here: too few page faults to compare")
 def test_a_programs_temporaries_reuse_the_pages_of_its_first_call():
     default = run_child(**{ENV_VAR: ""})
     assert not default["applied"]
