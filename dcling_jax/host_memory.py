@@ -28,7 +28,7 @@ import os
 import platform
 import sys
 
-ENV_VAR = "DCLING_REUSE_MEMORY"
+REUSE_ENV_VAR = "DCLING_REUSE_MEMORY"
 HUGE_PAGES_ENV_VAR = "DCLING_HUGE_PAGES"
 HUGE_PAGES_TUNABLE = "glibc.malloc.hugetlb=1"
 # mallopt parameters, from glibc's malloc.h
@@ -40,7 +40,7 @@ _SETTINGS = ((M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, -1))  # -1: n
 
 def reuse_freed_memory() -> bool:
     """Apply the settings above when DCLING_REUSE_MEMORY=on -> whether they are in force (never off glibc)."""
-    if os.environ.get(ENV_VAR, "").strip().lower() != "on" or not sys.platform.startswith("linux"):
+    if os.environ.get(REUSE_ENV_VAR, "").strip().lower() != "on" or not sys.platform.startswith("linux"):
         return False
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")

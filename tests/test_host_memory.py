@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from dcling_jax.host_memory import ENV_VAR, HUGE_PAGES_ENV_VAR, HUGE_PAGES_TUNABLE, huge_pages_environment
+from dcling_jax.host_memory import HUGE_PAGES_ENV_VAR, HUGE_PAGES_TUNABLE, REUSE_ENV_VAR, huge_pages_environment
 
 # A program with 132 MiB of temporaries, two 64 MiB running sums (glibc mmaps anything above 32 MiB by default).
 CHILD = """
@@ -61,11 +61,11 @@ def run_child(**env) -> dict:
 @glibc_only
 @pytest.mark.skipif(thp_always(), reason="transparent huge pages are 'always' here: too few page faults to compare")
 def test_a_programs_temporaries_reuse_the_pages_of_its_first_call():
-    default = run_child(**{ENV_VAR: ""})
+    default = run_child(**{REUSE_ENV_VAR: ""})
     assert not default["applied"]
     assert min(default["faults"][1:]) > TEMP_PAGES / 2, default  # fresh pages for every call
 
-    kept = run_child(**{ENV_VAR: "on"})
+    kept = run_child(**{REUSE_ENV_VAR: "on"})
     assert kept["applied"]
     # Most calls touch no new page; now and then a small allocation splits a freed temporary and the heap grows
     # by one more (measured: 1 to 9 of 29 calls, most of them among the first 10).
