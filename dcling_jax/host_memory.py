@@ -23,7 +23,6 @@ step's CPU time was the kernel's (BENCHMARKS.md, "Host memory"). Two remedies, b
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import platform
 import sys
@@ -38,15 +37,15 @@ M_ARENA_MAX = -8
 _SETTINGS = ((M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, -1))  # -1: never trim
 
 
+def on_glibc() -> bool:
+    return sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc"
+
+
 def reuse_freed_memory() -> bool:
     """Apply the settings above when DCLING_REUSE_MEMORY=on -> whether they are in force (never off glibc)."""
-    if os.environ.get(REUSE_ENV_VAR, "").strip().lower() != "on" or not sys.platform.startswith("linux"):
+    if os.environ.get(REUSE_ENV_VAR, "").strip().lower() != "on" or not on_glibc():
         return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):  # not glibc
-        return False
+    mallopt = ctypes.CDLL(None).mallopt  # this process's own C library
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     return all(mallopt(param, value) == 1 for param, value in _SETTINGS)
 
@@ -58,7 +57,7 @@ def huge_pages_environment(environ) -> dict | None:
     if (
         environ.get(HUGE_PAGES_ENV_VAR, "").strip().lower() == "off"
         or "glibc.malloc.hugetlb" in tunables
-        or not (sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc")
+        or not on_glibc()
         or not getattr(sys, "orig_argv", None)
     ):
         return None

@@ -7,18 +7,23 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-from dcling_jax.host_memory import HUGE_PAGES_ENV_VAR, HUGE_PAGES_TUNABLE, REUSE_ENV_VAR, huge_pages_environment
+from dcling_jax.host_memory import (
+    HUGE_PAGES_ENV_VAR,
+    HUGE_PAGES_TUNABLE,
+    REUSE_ENV_VAR,
+    huge_pages_environment,
+    on_glibc,
+)
 
 # A program with 132 MiB of temporaries, two 64 MiB running sums (glibc mmaps anything above 32 MiB by default).
 CHILD = """
-import json, resource
+import ctypes, json, resource
+ctypes.CDLL(None).prctl(41, 1, 0, 0, 0)  # PR_SET_THP_DISABLE: 4 KiB pages, whatever this kernel's THP mode
 from dcling_jax.host_memory import reuse_freed_memory
 applied = reuse_freed_memory()
 import jax, jax.numpy as jnp
@@ -33,17 +38,7 @@ print(json.dumps({"applied": applied, "faults": faults}))
 """
 TEMP_PAGES = 2 * 64 * 2**20 // os.sysconf("SC_PAGE_SIZE")
 
-glibc_only = pytest.mark.skipif(
-    not (sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc"), reason="glibc's malloc only"
-)
-
-
-def thp_always() -> bool:
-    """Whether the kernel gives every mapping huge pages already (then no call takes 4 KiB faults to count)."""
-    try:
-        return "[always]" in Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text()
-    except OSError:
-        return False
+glibc_only = pytest.mark.skipif(not on_glibc(), reason="glibc's malloc only")
 
 
 def without_tunables() -> dict:
@@ -59,7 +54,6 @@ def run_child(**env) -> dict:
 
 
 @glibc_only
-@pytest.mark.skipif(thp_always(), reason="transparent huge pages are 'always' here: too few page faults to compare")
 def test_a_programs_temporaries_reuse_the_pages_of_its_first_call():
     default = run_child(**{REUSE_ENV_VAR: ""})
     assert not default["applied"]
