@@ -13,10 +13,13 @@ checked SUBSTEPS times per period. A controller may expose `last_info` (a dict, 
 `last_info["reached_goal"]`, which ends the episode.
 
 Safety: when the clearance drops below SAFETY_CLEARANCE_M the robot is stopped and an intervention counted;
-the operator then puts it back on the mapped route at the nearest safe pose and the episode continues. A
-negative clearance (overlap) is a collision. The episode ends when the robot comes within GOAL_RADIUS_M / 2 of
-the goal, when the controller declares the goal, at the time limit (3 x the expert's time on the mapped route
-+ 30 s, or `max_steps`), or after MAX_INTERVENTIONS. Success = within GOAL_RADIUS_M of the goal at the end,
+the operator then takes over past what stopped it, as a person does who drives the robot around an obstacle and
+hands control back: the robot is put at the first pose of the mapped route, from the one nearest it onwards,
+with a safe clearance, and the episode continues. So each obstacle a policy does not avoid costs one
+intervention (putting it back at the nearest safe pose instead, in front of the same obstacle, made every
+policy that fails once fail until the cap). A negative clearance (overlap) is a collision. The episode ends when
+the robot comes within GOAL_RADIUS_M / 2 of the goal, when the controller declares the goal, at the time limit
+(3 x the expert's time on the mapped route + 30 s, or `max_steps`), or after MAX_INTERVENTIONS. Success = within GOAL_RADIUS_M of the goal at the end,
 with no collision and no intervention.
 
 Reference controllers, for the two reference rows of a closed-loop table: `ExpertController("demonstrator")`,
@@ -145,10 +148,11 @@ def build_topomap(scene: Scene, node_spacing_m: float = NODE_SPACING_M) -> tuple
 
 
 def _nudge(world: World, route: np.ndarray) -> np.ndarray:
-    """The operator's correction: the nearest pose on the mapped route with a safe clearance."""
-    pose = world.pose
-    order = np.argsort(np.linalg.norm(route[:, :2] - pose[:2], axis=1))
-    for i in order:
+    """The operator's correction: the first pose of the mapped route, from the one nearest the robot onwards, with
+    a safe clearance (past the obstacle that stopped it); the nearest safe pose if none ahead is safe."""
+    distances = np.linalg.norm(route[:, :2] - world.pose[:2], axis=1)
+    nearest = int(np.argmin(distances))
+    for i in list(range(nearest, len(route))) + list(np.argsort(distances)):
         world.set_state(route[i])
         if world.clearance() > 2 * SAFETY_CLEARANCE_M + 0.1:
             return route[i].copy()

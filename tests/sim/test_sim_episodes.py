@@ -37,11 +37,13 @@ def test_driving_straight_fails_basic_obstacle_by_intervention(tmp_path):
     assert lo <= summary["interventions_per_trial"]["mean"] <= hi
 
 
-@pytest.mark.parametrize("name", ["basic_obstacle", "single_obstacle"])
-def test_the_route_reference_drives_into_the_unmapped_obstacle(name, tmp_path):
-    # the lower bound of the closed-loop tables: the expert blind to what the map lacks
+@pytest.mark.parametrize("name, on_route", [("basic_obstacle", 1), ("single_obstacle", 1), ("multi_obstacle", 3)])
+def test_the_route_reference_costs_one_intervention_per_unmapped_obstacle(name, on_route, tmp_path):
+    # the lower bound of the closed-loop tables: the expert blind to what the map lacks drives into each unmapped
+    # obstacle on its route; the operator takes it past each one, so it reaches the goal, unsafely
     summary = evaluate_scenario(name, ExpertController("map"), trials=1, seed=0, out_dir=tmp_path, image_size=SIZE, progress=False)
-    assert summary["success_rate"] == 0.0 and summary["per_trial"][0]["interventions"] > 0
+    trial = summary["per_trial"][0]
+    assert summary["success_rate"] == 0.0 and trial["interventions"] == on_route and trial["reached_goal"]
     assert summary["success_ci95"] == pytest.approx(list(wilson_ci95(0, 1)))
     with pytest.raises(ValueError, match="knows"):
         ExpertController("everything")
