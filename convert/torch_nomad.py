@@ -12,7 +12,6 @@ buffer written back bitwise (recomputed where none was kept).
 from __future__ import annotations
 
 import collections
-import pickletools
 import zipfile
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import ml_dtypes
 import numpy as np
 
 from convert.layout import POS_ENC_KEY, Entry, to_flax, to_torch, torch_layout
+from convert.torch_pickle import pickle_globals
 from dcling_jax.errors import UserError
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.models.nomad import init_params
@@ -59,23 +59,6 @@ def is_torch_archive(path: str | Path) -> bool:
     """Whether `path` is a regular file in torch.save's zip format: what `dcling export-torch --force` may
     replace, and what tells a zip that is not a torch file from a damaged checkpoint."""
     return _torch_archive_root(Path(path)) is not None
-
-
-def _pickle_globals(path: Path) -> tuple[set[str], set[str]]:
-    """Classes referenced and strings used by the pickle inside a torch zip file, read without unpickling."""
-    globals_, strings = set(), set()
-    with zipfile.ZipFile(path) as zf:
-        data = zf.read(f"{_torch_archive_root(path)}/data.pkl")
-    last_strings: list[str] = []
-    for op, arg, _ in pickletools.genops(data):
-        if op.name == "GLOBAL":
-            globals_.add(str(arg).replace(" ", "."))
-        elif isinstance(arg, str):
-            strings.add(arg)
-            last_strings = (last_strings + [arg])[-2:]
-        elif op.name == "STACK_GLOBAL" and len(last_strings) == 2:
-            globals_.add(".".join(last_strings))
-    return globals_, strings
 
 
 def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
@@ -143,9 +126,10 @@ def _vint_message(path: Path) -> str:
     except CheckpointReadError as err:
         found = f"a ViNT/GNM-style checkpoint (a dict whose 'model' entry is a pickled module) that the safe reader refuses ({err})"
     return (
-        f"{path}: this is {found}, not a NoMaD state_dict. `dcling convert` converts NoMaD only (ViNT and GNM are "
-        "models of dcling_jax, not yet commands); NoMaD's released nomad.pth is a plain state_dict, and for your "
-        "own training output save `model.state_dict()`."
+        f"{path}: this is {found}, not a NoMaD state_dict. `dcling convert --model vint` (or gnm) converts "
+        "the public ViNT and GNM checkpoints into model checkpoints, but only NoMaD runs as a policy and starts "
+        "training so far; NoMaD's released nomad.pth is a plain state_dict, and for your own training output save "
+        "`model.state_dict()`."
     )
 
 
@@ -168,7 +152,7 @@ def _describe_load_failure(path: Path, err: Exception) -> str:
             "A NoMaD checkpoint is a dict of tensors saved with torch.save; pass that .pth file."
         )
     try:
-        globals_, strings = _pickle_globals(path)
+        globals_, strings = pickle_globals(path)
     except (zipfile.BadZipFile, ValueError, EOFError) as inner:
         return f"{path}: damaged PyTorch checkpoint ({type(inner).__name__}: {_first_line(inner)}); copy it again."
     if "model" in strings and any(not g.startswith(("torch.", "collections.")) for g in globals_):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import io
 import pickle
+import pickletools
 import zipfile
 from pathlib import Path
 
@@ -131,20 +132,47 @@ class _CheckpointUnpickler(AllowListUnpickler):
         return array
 
 
+def _data_pkl(names: list[str]) -> str | None:
+    """The archive member that holds the pickle (`<root>/data.pkl`), or None."""
+    pkl = [n for n in names if n.endswith("/data.pkl") and n.count("/") == 1]
+    return pkl[0] if len(pkl) == 1 else None
+
+
+def pickle_globals(path: str | Path) -> tuple[set[str], set[str]]:
+    """Classes referenced and strings used by the pickle inside a torch zip file, read from its opcodes without
+    unpickling. Raises zipfile.BadZipFile, ValueError or EOFError for what is not a readable torch zip."""
+    globals_, strings = set(), set()
+    with zipfile.ZipFile(path) as archive:
+        name = _data_pkl(archive.namelist())
+        if name is None:
+            raise ValueError(f"{path}: not a torch.save archive (no data.pkl)")
+        data = archive.read(name)
+    last_strings: list[str] = []
+    for op, arg, _ in pickletools.genops(data):
+        if op.name == "GLOBAL":
+            globals_.add(str(arg).replace(" ", "."))
+        elif isinstance(arg, str):
+            strings.add(arg)
+            last_strings = (last_strings + [arg])[-2:]
+        elif op.name == "STACK_GLOBAL" and len(last_strings) == 2:
+            globals_.add(".".join(last_strings))
+    return globals_, strings
+
+
 def read_checkpoint_object(path: str | Path):
     """The object a torch.save zip archive pickles, with stand-ins for model classes and numpy arrays for tensors."""
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as archive:
             names = archive.namelist()
-            pkl = [n for n in names if n.endswith("/data.pkl") and n.count("/") == 1]
-            if len(pkl) != 1:
+            pkl = _data_pkl(names)
+            if pkl is None:
                 raise CheckpointReadError(f"{path}: not a torch.save archive (no data.pkl)")
-            root = pkl[0].split("/")[0]
+            root = pkl.split("/")[0]
             byteorder = archive.read(f"{root}/byteorder").decode().strip() if f"{root}/byteorder" in names else "little"
             if byteorder != "little":
                 raise CheckpointReadError(f"{path}: a big-endian archive, which this reader does not support")
-            return _CheckpointUnpickler(io.BytesIO(archive.read(pkl[0])), archive, root).load()
+            return _CheckpointUnpickler(io.BytesIO(archive.read(pkl)), archive, root).load()
     except RefusedGlobal as err:
         raise CheckpointReadError(f"{path}: {err}; refused, nothing was run") from None
     except (zipfile.BadZipFile, OSError) as err:

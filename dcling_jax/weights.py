@@ -52,6 +52,11 @@ def read_checkpoint(ckpt_dir: str | Path) -> PolicyCheckpoint:
     path = Path(ckpt_dir).absolute()
     if is_model_checkpoint(path):
         params, meta = load_model(path)
+        if meta.model != "nomad":
+            raise UserError(
+                f"{path} holds a {meta.model} model ({meta.extra.get('converted_from', 'converted')}); only NoMaD "
+                "checkpoints run as policies and start training so far (`dcling export-torch` writes this one back)"
+            )
         max_depth_m = float(meta.extra.get("max_depth_m", DEFAULT_MAX_DEPTH_M))
         return PolicyCheckpoint(
             meta.method,

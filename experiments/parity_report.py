@@ -49,7 +49,7 @@ NFM_SECTIONS = {  # ViNT and GNM: producers that build their own weights
         "tests.models.test_gnm_parity",
         "gnm_parity_rows",
     ),
-    "GNM training loss and gradients (the public `_compute_losses` in eval mode; tolerance 2e-5 of each array's largest entry)": (
+    "GNM training loss and gradients (the public `_compute_losses` in eval mode, ours in float64 (`tests/models/test_gnm_parity.float64` says why); tolerance 2e-5 of each array's largest entry)": (
         "tests.models.test_gnm_parity",
         "gnm_loss_parity_rows",
     ),

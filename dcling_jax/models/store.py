@@ -1,9 +1,12 @@
 """A model checkpoint: a directory that holds everything needed to run a model, and nothing for training.
 
-Layout: `<dir>/params/` (an orbax PyTree checkpoint of the parameter tree), `<dir>/model.json` with the
-method name, the model config (`NomadConfig`), the action statistics and free-form provenance, and, for a model
-converted from another framework's file, `<dir>/buffers/` (an orbax checkpoint of the source file's buffers by
-their keys there, e.g. NoMaD's `pos_enc`, which the model recomputes but a conversion back writes bitwise).
+Layout: `<dir>/params/` (an orbax PyTree checkpoint of the model's variables: NoMaD's parameter tree; for
+ViNT and GNM, which keep BatchNorm, `{"params": ..., "batch_stats": ...}`), `<dir>/model.json` with the
+architecture (`model`: nomad, vint or gnm), the method name, the model config (`NomadConfig`, `ViNTConfig`,
+`GNMConfig`), the action statistics (NoMaD's; empty for the regression models) and free-form provenance, and,
+for a model converted from another framework's file, `<dir>/buffers/` (an orbax checkpoint of the source file's
+entries the model does not compute with, by their keys there: NoMaD's `pos_enc`; ViNT's and GNM's unused
+entries and `num_batches_tracked`), which a conversion back writes bitwise.
 `dcling convert` writes one; `dcling_jax.weights` reads it (for `Policy.from_checkpoint`, `dcling train --init`,
 `dcling export-torch`).
 
@@ -26,11 +29,15 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from dcling_jax.errors import UserError, atomic_directory, check_output
+from dcling_jax.config_reader import read
 from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.gnm import GNMConfig
+from dcling_jax.models.vint import ViNTConfig
 
 META_FILE = "model.json"
 PARAMS_DIR = "params"
 BUFFERS_DIR = "buffers"
+MODEL_CONFIGS = {"nomad": NomadConfig, "vint": ViNTConfig, "gnm": GNMConfig}  # model.json's `model` -> its config
 
 
 class ModelCheckpointError(UserError):
@@ -39,24 +46,32 @@ class ModelCheckpointError(UserError):
 
 @dataclasses.dataclass(frozen=True)
 class ModelMeta:
-    """What a model checkpoint says about itself. action_stats: {"min": [dx, dy], "max": [dx, dy]}."""
+    """What a model checkpoint says about itself. action_stats: {"min": [dx, dy], "max": [dx, dy]} (NoMaD's
+    diffusion range; {} for ViNT and GNM). model: the architecture, a key of MODEL_CONFIGS (a model.json
+    written before ViNT and GNM existed has none: NoMaD)."""
 
     method: str
-    config: NomadConfig
+    config: NomadConfig | ViNTConfig | GNMConfig
     action_stats: dict
     extra: dict = dataclasses.field(default_factory=dict)
+    model: str = "nomad"
 
     def to_json(self) -> dict:
         return {
+            "model": self.model,
             "method": self.method,
-            "config": self.config.to_dict(),
+            "config": dataclasses.asdict(self.config),
             "action_stats": self.action_stats,
             "extra": self.extra,
         }
 
     @classmethod
     def from_json(cls, data: dict) -> "ModelMeta":
-        return cls(data["method"], NomadConfig.from_dict(data["config"]), data["action_stats"], data.get("extra", {}))
+        model = data.get("model", "nomad")
+        if model not in MODEL_CONFIGS:
+            raise ValueError(f"model {model!r} is none of {', '.join(MODEL_CONFIGS)}")
+        config = read(MODEL_CONFIGS[model], data["config"], "model")
+        return cls(data["method"], config, data["action_stats"], data.get("extra", {}), model)
 
 
 def is_model_checkpoint(path: str | Path) -> bool:
@@ -65,7 +80,7 @@ def is_model_checkpoint(path: str | Path) -> bool:
 
 def is_saved_model(path: str | Path) -> bool:
     """Whether `path` is a folder exactly as `save_model` leaves it: nothing but `model.json` (a JSON object
-    with one key per `ModelMeta` field), the `params/` folder and, if buffers were kept, the `buffers/` folder.
+    with one key per `ModelMeta` field, `model` optional), the `params/` folder and, if buffers were kept, the `buffers/` folder.
     The test for replacing an output, so it is strict: anything else in the folder may be the user's."""
     path = Path(path)
     meta, params, buffers = path / META_FILE, path / PARAMS_DIR, path / BUFFERS_DIR
@@ -80,7 +95,8 @@ def is_saved_model(path: str | Path) -> bool:
         data = json.loads(meta.read_text())
     except (OSError, UnicodeDecodeError, ValueError):
         return False
-    return isinstance(data, dict) and set(data) == {f.name for f in dataclasses.fields(ModelMeta)}
+    fields = {f.name for f in dataclasses.fields(ModelMeta)}
+    return isinstance(data, dict) and set(data) in (fields, fields - {"model"})
 
 
 def check_model_output(out_dir: str | Path, force: bool) -> bool:
@@ -105,21 +121,28 @@ def save_model(
     return Path(out_dir)
 
 
-def load_model(path: str | Path) -> tuple[dict, ModelMeta]:
-    """Read a model checkpoint -> (params as numpy arrays, meta). A folder without `model.json`, or whose
-    `model.json` or `params/` cannot be read, raises ModelCheckpointError naming the file and the reason."""
+def load_meta(path: str | Path) -> ModelMeta:
+    """A model checkpoint's `model.json`. A folder without one, or one that cannot be read, raises
+    ModelCheckpointError naming the file and the reason."""
     path = Path(path).absolute()
     if not is_model_checkpoint(path):
         raise ModelCheckpointError(
             f"{path} is not a model checkpoint (no {META_FILE}); convert nomad.pth with `dcling convert`"
         )
     try:
-        meta = ModelMeta.from_json(json.loads((path / META_FILE).read_text()))
+        return ModelMeta.from_json(json.loads((path / META_FILE).read_text()))
     except (UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
         raise ModelCheckpointError(
             f"{path / META_FILE}: not the model description dcling-jax writes ({_reason(err)}); "
             "convert or save the model again"
         ) from err
+
+
+def load_model(path: str | Path) -> tuple[dict, ModelMeta]:
+    """Read a model checkpoint -> (variables as numpy arrays, meta). A folder without `model.json`, or whose
+    `model.json` or `params/` cannot be read, raises ModelCheckpointError naming the file and the reason."""
+    path = Path(path).absolute()
+    meta = load_meta(path)
     try:
         with ocp.PyTreeCheckpointer() as ckptr:
             params = ckptr.restore(path / PARAMS_DIR)

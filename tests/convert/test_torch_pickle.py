@@ -2,7 +2,6 @@
 and without running anything the file names: real torch files in the public layout, a hostile one, a NoMaD one."""
 
 import sys
-import types
 
 import numpy as np
 import pytest
@@ -10,50 +9,11 @@ import torch
 
 from convert.torch_pickle import CheckpointReadError, read_model_state_dict
 from tests.conftest import reference_state_dict
+from tests.helpers.public_checkpoints import save_public_checkpoint
 from tests.test_safe_pickle import KINDS, Payload, global_name
 
 
 PUBLIC_MODULE = "vint_train.models.gnm.gnm"
-
-
-def _public_gnm(state: dict[str, np.ndarray]):
-    """A torch module whose class is the public `vint_train.models.gnm.gnm.GNM` (a stand-in registered only while
-    the file is written) and whose state_dict is `state`, submodules as plain nn.Modules."""
-    module = types.ModuleType(PUBLIC_MODULE)
-    gnm_class = type("GNM", (torch.nn.Module,), {"__module__": PUBLIC_MODULE})
-    module.GNM = gnm_class
-    model = gnm_class()
-    for key, value in state.items():
-        *path, leaf = key.split(".")
-        node = model
-        for name in path:
-            if name not in node._modules:
-                node.add_module(name, torch.nn.Module())
-            node = node._modules[name]
-        tensor = torch.from_numpy(value.copy())
-        if tensor.is_floating_point() and "running_" not in leaf:
-            node.register_parameter(leaf, torch.nn.Parameter(tensor))
-        else:
-            node.register_buffer(leaf, tensor)
-    return module, model
-
-
-def _save_public_checkpoint(path, state, data_parallel: bool = False) -> dict[str, np.ndarray]:
-    """Write the checkpoint the public training loop writes after one step; -> the model's state_dict as saved."""
-    module, model = _public_gnm(state)
-    packages = [PUBLIC_MODULE.rsplit(".", i)[0] for i in range(PUBLIC_MODULE.count(".") + 1)]  # the module, then its parents
-    sys.modules |= {name: module if name == PUBLIC_MODULE else types.ModuleType(name) for name in packages}
-    try:
-        optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
-        sum(p.sum() for p in model.parameters()).backward()
-        optimizer.step()  # the optimiser's state holds tensors too
-        saved = torch.nn.DataParallel(model) if data_parallel else model
-        torch.save({"epoch": 3, "model": saved, "optimizer": optimizer, "avg_total_test_loss": np.float64(1.5),
-                    "scheduler": None}, path)
-        return {k: v.detach().numpy().copy() for k, v in model.state_dict().items()}
-    finally:
-        for name in packages:
-            del sys.modules[name]
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +24,7 @@ def state():
 @pytest.mark.parametrize("data_parallel", [False, True])
 def test_a_public_checkpoint_gives_the_state_dict_bitwise_in_order(state, tmp_path, data_parallel):
     path = tmp_path / "gnm.pth"
-    saved = _save_public_checkpoint(path, state, data_parallel)
+    saved = save_public_checkpoint(path, state, "gnm", data_parallel)
     assert "vint_train" not in sys.modules  # the public code is not there to import
     model_class, read = read_model_state_dict(path)
     assert model_class == f"{PUBLIC_MODULE}.GNM"
@@ -108,17 +68,6 @@ def test_a_storage_shorter_than_the_file_says_is_named(tmp_path):
             dst.writestr(info, data[:8] if info.filename.endswith("/data/0") else data)  # 2 of the 16 floats
     with pytest.raises(CheckpointReadError, match="gnm.pth: .*storage 0 holds 2 numbers, the file says 16"):
         read_model_state_dict(bad)
-
-
-def test_dcling_convert_names_the_public_model_it_found(state, tmp_path, capsys):
-    from dcling_jax.cli import main as cli_main
-
-    path = tmp_path / "gnm_large.pth"
-    _save_public_checkpoint(path, state)
-    assert cli_main(["convert", str(path), str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err
-    assert f"a ViNT/GNM-style training checkpoint of a {PUBLIC_MODULE}.GNM ({len(state)} state_dict entries" in err
-    assert not (tmp_path / "out").exists()
 
 
 def test_views_scalars_and_empty_tensors_are_rebuilt_as_torch_holds_them(tmp_path):

@@ -6,7 +6,8 @@ compared array in eval mode: each MobileNetV2 feature of sample 0, the encoders'
 encodings, the MLP's input and output, the raw and the post-processed actions and the distance. The same with the
 reference's non-trivial BatchNorm statistics (`bnstats_*`), and one forward in train mode (`trainbn_*`: batch
 statistics, and the running statistics torch leaves after it). The loss block: the public `_compute_losses` in
-eval mode with its 13 recorded gradients. Inputs are converted NCHW -> NHWC.
+eval mode with its 13 recorded gradients, computed in float64 (see `float64`). Inputs are converted NCHW ->
+NHWC.
 
 Tolerances are absolute, set a safe factor above the error reached on CPU (PARITY.md).
 """
@@ -17,7 +18,7 @@ import jax
 import numpy as np
 import pytest
 
-from convert.nfm_layout import gnm_to_flax, to_variables
+from convert.nfm_layout import gnm_to_flax, state_dict_to_variables
 from dcling_jax.models.gnm import GNM, GNMConfig
 from tests.conftest import REFERENCE, reference_state_dict
 from tests.helpers.nfm import loss_and_grads, reference_inputs, shape_mismatches
@@ -48,7 +49,7 @@ def ref():
 
 
 def variables(bnstats: bool = False) -> dict:
-    return to_variables(reference_state_dict(model="gnm", bnstats=bnstats), "gnm")
+    return state_dict_to_variables(reference_state_dict(model="gnm", bnstats=bnstats), "gnm", "reference")[0]
 
 
 @jax.jit
@@ -125,14 +126,27 @@ def test_the_variants_differ_from_the_eval_outputs(ref):
         assert np.abs(ref[f"trainbn_running_var__{torch_name}"] - 1.0).max() > 0.01
 
 
-LOSS_RTOL = 2e-5  # of each array's largest entry; at most 4.0e-6 reached (the action head's gradients)
+LOSS_RTOL = 2e-5  # of each array's largest entry; at most 1.6e-6 reached (the action head's gradients)
+
+
+def float64(a):
+    """float32 arrays -> float64, the rest as they are. The loss block runs in float64: on the reference inputs
+    two of the goal encoder's pre-activations lie within 1e-6 of ReLU6's kink at 0 (features_1 and features_4,
+    depthwise), where float32 rounding decides the side, and so whether a gradient passes. On one CPU ours agreed
+    with the reference's float32 run (5e-9 on goal_mobilenet.0.0.weight); on another (AMD EPYC, AVX-512) one mask
+    flipped and that gradient moved by 1.5e-5 of its 2e-3. In float64 each side is the exact computation's, which
+    the reference's float32 run also took (2e-9 from ours)."""
+    return np.asarray(a, np.float64) if np.asarray(a).dtype == np.float32 else a
 
 
 def gnm_loss_parity_rows(ref=None) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
     """name -> (ours, reference, tolerance LOSS_RTOL x max |reference|): the loss block's predictions, every
     loss term and the 13 gradients the reference records."""
     ref = np.load(REFERENCE / "gnm_vectors_seed0.npz") if ref is None else ref
-    terms, distance, actions, grads = loss_and_grads(MODEL, ALPHA, variables(), ref)
+    weights = jax.tree.map(float64, variables())
+    inputs = {k: float64(ref[k]) for k in ref.files if k.startswith(("in_", "loss_in_"))}
+    with jax.enable_x64(True):
+        terms, distance, actions, grads = loss_and_grads(MODEL, ALPHA, weights, inputs)
     ours = {"loss_dist_pred": distance, "loss_action_pred": actions} | {f"loss_{k}": v for k, v in terms.items()}
     for name in (k for k in ref.files if k.startswith("loss_grad__")):
         key = name[len("loss_grad__"):]

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-from convert.nfm_layout import to_variables, vint_to_flax
+from convert.nfm_layout import state_dict_to_variables, vint_to_flax
 from dcling_jax.models.vint import ViNT, ViNTConfig
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.transformer import TransformerEncoderLayer
@@ -49,8 +49,7 @@ def ref():
 
 
 def variables(bnstats: bool = False) -> dict:
-    state = reference_state_dict(model="vint", bnstats=bnstats)
-    return to_variables(state, "vint", CONFIG.mha_num_attention_heads)
+    return state_dict_to_variables(reference_state_dict(model="vint", bnstats=bnstats), "vint", "reference")[0]
 
 
 def _captured(module: nn.Module, method: str) -> bool:
