@@ -42,26 +42,57 @@ def stack_frames(frames: jax.Array) -> jax.Array:
     return frames.transpose(0, 2, 3, 1, 4).reshape(b, h, w, t * c)
 
 
+LAYER_WIDTHS = (256, 32)  # the MLP after the encodings (linear_layers_0, linear_layers_2)
+
+
 class GNM(nn.Module):
+    """`encode` (the two encodings concatenated), `decode` (the MLP, with D-CLING's residuals), `heads` (distance
+    and actions); `__call__` is the three in turn."""
+
     config: GNMConfig = GNMConfig()
 
-    @nn.compact
-    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> tuple[jax.Array, jax.Array]:
+    @staticmethod
+    def control_widths(config: GNMConfig) -> tuple[int, tuple[int, ...]]:
+        """(the context's width, each decoder layer output's): where D-CLING's zero projections sit."""
+        return config.obs_encoding_size + config.goal_encoding_size, LAYER_WIDTHS
+
+    def setup(self):
         cfg = self.config
+        self.obs_mobilenet = MobileNetV2Features()
+        self.compress_observation_0 = nn.Dense(cfg.obs_encoding_size)
+        self.goal_mobilenet = MobileNetV2Features()
+        self.compress_goal_0 = nn.Dense(cfg.goal_encoding_size)
+        self.compress_goal_2 = nn.Dense(cfg.goal_encoding_size)
+        self.linear_layers_0 = nn.Dense(LAYER_WIDTHS[0])
+        self.linear_layers_2 = nn.Dense(LAYER_WIDTHS[1])
+        self.dist_predictor_0 = nn.Dense(1)
+        self.action_predictor_0 = nn.Dense(cfg.len_traj_pred * cfg.num_action_params)
+
+    def encode(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> jax.Array:
         obs = stack_frames(obs_frames)
-        obs_pooled = jnp.mean(MobileNetV2Features(name="obs_mobilenet")(obs, train), axis=(1, 2))
-        obs_encoding = nn.relu(nn.Dense(cfg.obs_encoding_size, name="compress_observation_0")(obs_pooled))
+        obs_pooled = jnp.mean(self.obs_mobilenet(obs, train), axis=(1, 2))
+        obs_encoding = nn.relu(self.compress_observation_0(obs_pooled))
         goal_input = jnp.concatenate([obs, goal_image], axis=-1)
-        goal_pooled = jnp.mean(MobileNetV2Features(name="goal_mobilenet")(goal_input, train), axis=(1, 2))
-        goal_encoding = nn.relu(nn.Dense(cfg.goal_encoding_size, name="compress_goal_0")(goal_pooled))
-        goal_encoding = nn.relu(nn.Dense(cfg.goal_encoding_size, name="compress_goal_2")(goal_encoding))
+        goal_pooled = jnp.mean(self.goal_mobilenet(goal_input, train), axis=(1, 2))
+        goal_encoding = nn.relu(self.compress_goal_2(nn.relu(self.compress_goal_0(goal_pooled))))
         z_in = jnp.concatenate([obs_encoding, goal_encoding], axis=-1)
-        z = nn.relu(nn.Dense(256, name="linear_layers_0")(z_in))
-        z = nn.relu(nn.Dense(32, name="linear_layers_2")(z))
-        distance = nn.Dense(1, name="dist_predictor_0")(z)
-        raw = nn.Dense(cfg.len_traj_pred * cfg.num_action_params, name="action_predictor_0")(z)
-        raw = raw.reshape(len(raw), cfg.len_traj_pred, cfg.num_action_params)
         for name, value in (("obs_pooled", obs_pooled), ("obs_encoding", obs_encoding), ("goal_pooled", goal_pooled),
-                            ("goal_encoding", goal_encoding), ("z_in", z_in), ("z", z), ("action_raw", raw)):
+                            ("goal_encoding", goal_encoding), ("z_in", z_in)):
             self.sow("intermediates", name, value)
-        return distance, regressed_actions(raw, cfg.learn_angle)
+        return z_in
+
+    def decode(self, z_in: jax.Array, residuals=None, train: bool = False) -> tuple[jax.Array, list[jax.Array]]:
+        residuals = [0.0, 0.0] if residuals is None else residuals
+        hidden = nn.relu(self.linear_layers_0(z_in))
+        z = nn.relu(self.linear_layers_2(hidden + residuals[0]))
+        self.sow("intermediates", "z", z)
+        return z + residuals[1], [hidden, z]
+
+    def heads(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
+        cfg = self.config
+        raw = self.action_predictor_0(z).reshape(len(z), cfg.len_traj_pred, cfg.num_action_params)
+        self.sow("intermediates", "action_raw", raw)
+        return self.dist_predictor_0(z), regressed_actions(raw, cfg.learn_angle)
+
+    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> tuple[jax.Array, jax.Array]:
+        return self.heads(self.decode(self.encode(obs_frames, goal_image, train), train=train)[0])

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.transformer import TransformerEncoder, sinusoid_table
-from dcling_jax.nn.unet1d import ConditionalUnet1D
+from dcling_jax.nn.unet1d import ConditionalUnet1D, block_widths
 
 
 class VisionEncoder(nn.Module):
@@ -105,6 +105,11 @@ class NoMaD(nn.Module):
             diffusion_step_embed_dim=c.diffusion_step_embed_dim,
         )
         self.dist_pred_net = DistanceHead()
+
+    @staticmethod
+    def control_widths(config: NomadConfig) -> tuple[int, tuple[int, ...]]:
+        """(the context's width, each U-Net block output's): where D-CLING's zero projections sit."""
+        return config.encoding_size, tuple(block_widths(config.down_dims))
 
     def encode(self, obs_frames, goal_image, goal_mask, obs_depth=None, train: bool = False) -> jax.Array:
         """NoMaD sees RGB only; `obs_depth` is accepted (and ignored) so every method shares this signature."""

@@ -44,45 +44,79 @@ class ViNTConfig(RegressionModelConfig):
 
 
 class MultiLayerDecoder(nn.Module):
-    """Tokens (B, L, D) -> the final representation (B, 32): positions, transformer, flatten, ReLU MLP."""
+    """Tokens (B, L, D) -> the final representation (B, 32): positions, transformer, flatten, ReLU MLP. -> (the
+    representation, every layer's output: the transformer's (B, L, D), then each MLP layer's after its ReLU).
+    `residuals`, one per layer output, are added to them before the next layer reads them (D-CLING's control,
+    `models/dcling.py`)."""
 
     config: ViNTConfig
 
     @nn.compact
-    def __call__(self, tokens: jax.Array, train: bool = False) -> jax.Array:
+    def __call__(self, tokens: jax.Array, residuals=None, train: bool = False) -> tuple[jax.Array, list[jax.Array]]:
         cfg = self.config
         b, length, d = tokens.shape
+        widths = layer_widths(cfg)
+        residuals = [0.0] * len(widths) if residuals is None else residuals
         x = tokens + sinusoid_table(length, d)
         self.sow("intermediates", "tokens_pe", x)
         x = TransformerEncoder(cfg.mha_num_attention_layers, cfg.mha_num_attention_heads, cfg.mha_ff_dim_factor * d,
                                name="sa_decoder")(x, jnp.zeros((b, length), bool), train)
         self.sow("intermediates", "sa_out", x)
-        x = x.reshape(b, length * d)
-        for i, width in enumerate((d,) + MLP_WIDTHS):
+        outputs = [x]
+        x = (x + residuals[0]).reshape(b, length * d)
+        for i, width in enumerate(widths[1:]):
             x = nn.Dense(width, name=f"output_layers_{i}")(x)
             self.sow("intermediates", f"lin{i}_pre_relu", x)
             x = nn.relu(x)
-        return x
+            outputs.append(x)
+            x = x + residuals[i + 1]
+        return x, outputs
+
+
+def layer_widths(config: ViNTConfig) -> tuple[int, ...]:
+    """The width of each decoder layer's output: the transformer's (per token), then the MLP's."""
+    return (config.obs_encoding_size, config.obs_encoding_size) + MLP_WIDTHS
 
 
 class ViNT(nn.Module):
+    """`encode` (the tokens: observations oldest first, then the goal), `decode` (the decoder, with D-CLING's
+    residuals), `heads` (distance and actions); `__call__` is the three in turn."""
+
     config: ViNTConfig = ViNTConfig()
 
-    @nn.compact
-    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> tuple[jax.Array, jax.Array]:
+    @staticmethod
+    def control_widths(config: ViNTConfig) -> tuple[int, tuple[int, ...]]:
+        """(the context's width, each decoder layer output's): where D-CLING's zero projections sit."""
+        return config.obs_encoding_size, layer_widths(config)
+
+    def setup(self):
         cfg = self.config
+        self.goal_encoder = EfficientNet(batch_norm=True)
+        self.compress_goal_enc = nn.Dense(cfg.obs_encoding_size)
+        self.obs_encoder = EfficientNet(batch_norm=True)
+        self.compress_obs_enc = nn.Dense(cfg.obs_encoding_size)
+        self.decoder = MultiLayerDecoder(cfg)
+        self.dist_predictor_0 = nn.Dense(1)
+        self.action_predictor_0 = nn.Dense(cfg.len_traj_pred * cfg.num_action_params)
+
+    def encode(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> jax.Array:
         b, t = obs_frames.shape[:2]
-        d = cfg.obs_encoding_size
         obs_goal = jnp.concatenate([obs_frames[:, -1], goal_image], axis=-1)
-        goal_pooled = EfficientNet(batch_norm=True, name="goal_encoder")(obs_goal, train)
-        goal_token = nn.Dense(d, name="compress_goal_enc")(goal_pooled)
-        obs_pooled = EfficientNet(batch_norm=True, name="obs_encoder")(obs_frames.reshape(b * t, *obs_frames.shape[2:]), train)
-        obs_tokens = nn.Dense(d, name="compress_obs_enc")(obs_pooled).reshape(b, t, d)
+        goal_token = self.compress_goal_enc(self.goal_encoder(obs_goal, train))
+        obs_pooled = self.obs_encoder(obs_frames.reshape(b * t, *obs_frames.shape[2:]), train)
+        obs_tokens = self.compress_obs_enc(obs_pooled).reshape(b, t, -1)
         tokens = jnp.concatenate([obs_tokens, goal_token[:, None]], axis=1)
         self.sow("intermediates", "tokens", tokens)
-        final = MultiLayerDecoder(cfg, name="decoder")(tokens, train)
-        distance = nn.Dense(1, name="dist_predictor_0")(final)
-        raw = nn.Dense(cfg.len_traj_pred * cfg.num_action_params, name="action_predictor_0")(final)
-        raw = raw.reshape(b, cfg.len_traj_pred, cfg.num_action_params)
+        return tokens
+
+    def decode(self, tokens: jax.Array, residuals=None, train: bool = False) -> tuple[jax.Array, list[jax.Array]]:
+        return self.decoder(tokens, residuals, train)
+
+    def heads(self, final: jax.Array) -> tuple[jax.Array, jax.Array]:
+        cfg = self.config
+        raw = self.action_predictor_0(final).reshape(len(final), cfg.len_traj_pred, cfg.num_action_params)
         self.sow("intermediates", "action_raw", raw)
-        return distance, regressed_actions(raw, cfg.learn_angle)
+        return self.dist_predictor_0(final), regressed_actions(raw, cfg.learn_angle)
+
+    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> tuple[jax.Array, jax.Array]:
+        return self.heads(self.decode(self.encode(obs_frames, goal_image, train), train=train)[0])
