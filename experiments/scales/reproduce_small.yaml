@@ -8,8 +8,8 @@
 # Pre-training starts the distance head's hidden biases at 3.0 and its output at the label mean 10.0
 # (dist_head_init) instead of zero: with zero biases the small head's 8-unit ReLU layer is dead by step 150 and
 # never recovers (BENCHMARKS.md, issue 13). The loss stays the paper's (alpha 1e-4, goal masking 0.5).
-# Cost: 1 h 28 min on a 2-core CPU (2026-12-18: data 1 min, pre-training 20.5, fine-tuning 46, offline 2, closed
-#       loop 18 for 470 trials). Results and discussion in experiments/RESULTS.md.
+# Cost: 1 h 25 min on a 2-core CPU (2026-12-20: data 1 min, pre-training 16, fine-tuning 40, offline 2, closed
+#       loop 26.5 for 470 trials). Results and discussion in experiments/RESULTS.md.
 seed: 0
 image_size: [96, 72]
 trajectories:
