@@ -127,7 +127,10 @@ class RegressionDCLING(DepthControl):
     def __call__(self, obs_frames, goal_image, obs_depth=None, train: bool = False) -> tuple[jax.Array, jax.Array]:
         context = {"rgb": self.rgb.encode(obs_frames, goal_image, train=False),
                    "depth": self.depth.encode(self.depth_frames(obs_frames, obs_depth), goal_image, train=train)}
-        steered = self.steer(context, lambda model, condition, residuals, train: model.decode(condition, residuals, train), train)
+        def decoder(model, condition, residuals, train):
+            return model.decode(condition, residuals, train)
+
+        steered = self.steer(context, decoder, train)
         distance, actions = self.rgb.heads(steered)
         if not self.depth_distance:
             distance = self.rgb.heads(self.rgb.decode(context["rgb"])[0])[0]

@@ -30,13 +30,14 @@ def inputs(config, seed: int):
     rng = np.random.default_rng(seed)
     w, h = config.image_size
     obs = rng.standard_normal((2, config.num_obs_frames, h, w, 3)).astype(np.float32)
-    return obs, rng.standard_normal((2, h, w, 3)).astype(np.float32), rng.uniform(size=(2, config.num_obs_frames, h, w)).astype(np.float32)
+    goal = rng.standard_normal((2, h, w, 3)).astype(np.float32)
+    return obs, goal, rng.uniform(size=(2, config.num_obs_frames, h, w)).astype(np.float32)
 
 
-def random_variables(module, config, seed: int, *args) -> dict:
-    """Every variable drawn at random (BatchNorm statistics too, so that eval mode is not the identity)."""
-    obs, goal, depth = inputs(config, 0)
-    shapes = traverse_util.flatten_dict(dict(jax.eval_shape(module.init, jax.random.key(0), obs, goal, *args)))
+def random_variables(model, config, seed: int) -> dict:
+    """Every variable of a D-CLING `model` drawn at random (BatchNorm statistics too, so that eval mode is not the
+    identity)."""
+    shapes = traverse_util.flatten_dict(dict(jax.eval_shape(model.init, jax.random.key(0), *inputs(config, 0))))
     rng = np.random.default_rng(seed)
     out = {path: (rng.uniform(0.5, 1.5, leaf.shape) if path[-1] == "var" else rng.standard_normal(leaf.shape) * 0.1)
            for path, leaf in shapes.items()}
@@ -50,9 +51,9 @@ def forwards(name: str, depth_distance: bool = False):
     return jax.jit(base(config).apply), jax.jit(model.apply), model
 
 
-def with_zero_projections(variables: dict, zero: bool = True) -> dict:
+def with_zero_projections(variables: dict) -> dict:
     flat = traverse_util.flatten_dict(variables)
-    return traverse_util.unflatten_dict({k: np.zeros_like(v) if zero and k[1].startswith("zero_proj_") else v
+    return traverse_util.unflatten_dict({k: np.zeros_like(v) if k[1].startswith("zero_proj_") else v
                                          for k, v in flat.items()})
 
 
@@ -62,14 +63,14 @@ def test_dcling_at_init_is_the_frozen_model_for_random_weights_and_inputs(name):
     config = MODELS[name][2]
     for seed in (1, 2):
         obs, goal, depth = inputs(config, seed)
-        variables = with_zero_projections(random_variables(model, config, seed, depth))
+        variables = with_zero_projections(random_variables(model, config, seed))
         frozen = {c: tree["rgb"] for c, tree in variables.items()}
         distance, actions = apply(variables, obs, goal, depth)
         ref_distance, ref_actions = base_apply(frozen, obs, goal)
         np.testing.assert_array_equal(np.asarray(distance), np.asarray(ref_distance), err_msg=name)
         np.testing.assert_array_equal(np.asarray(actions), np.asarray(ref_actions), err_msg=name)
         # the copy is different from the frozen model here, so the equality is the zero projections' doing
-        moved_distance, moved_actions = apply(random_variables(model, config, seed, depth), obs, goal, depth)
+        moved_distance, moved_actions = apply(random_variables(model, config, seed), obs, goal, depth)
         assert np.abs(np.asarray(moved_actions) - np.asarray(ref_actions)).max() > 1e-4
         np.testing.assert_array_equal(np.asarray(moved_distance), np.asarray(ref_distance), err_msg=name)
 
@@ -79,7 +80,7 @@ def test_depth_distance_lets_the_copy_reach_the_distance(name):
     base_apply, apply, model = forwards(name, depth_distance=True)
     config = MODELS[name][2]
     obs, goal, depth = inputs(config, 3)
-    variables = random_variables(model, config, 3, depth)
+    variables = random_variables(model, config, 3)
     frozen = {c: tree["rgb"] for c, tree in variables.items()}
     distance, _ = apply(variables, obs, goal, depth)
     assert np.abs(np.asarray(distance) - np.asarray(base_apply(frozen, obs, goal)[0])).max() > 1e-4
@@ -92,7 +93,7 @@ def test_training_updates_only_the_copys_batchnorm_statistics(name):
     _, _, model = forwards(name)
     config = MODELS[name][2]
     obs, goal, depth = inputs(config, 4)
-    variables = random_variables(model, config, 4, depth)
+    variables = random_variables(model, config, 4)
     train = jax.jit(functools.partial(model.apply, train=True, mutable=["batch_stats"]))
     _, updated = train(variables, obs, goal, depth, rngs={"dropout": jax.random.key(0)})
     before, after = (traverse_util.flatten_dict(t, sep="/") for t in (variables["batch_stats"], updated["batch_stats"]))
