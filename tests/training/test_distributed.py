@@ -42,10 +42,16 @@ rounding only) and of every step (parameters that differ as below)."""
 GRADIENT_BOUND = 2e-4
 """Difference allowed in Adam's moments (running averages of the gradient and its square), relative to the
 largest entry: float32 rounding of the gradient all-reduce, grown over 8 steps."""
-PARAMETER_BOUND = LR
-"""Difference allowed in any parameter or EMA entry. Adam divides each gradient entry by its own magnitude,
-so an entry whose gradient is rounding noise (the attention key bias: softmax ignores it, its gradient is 0 in
-exact arithmetic) moves by up to lr either way; every other entry agrees far closer."""
+
+
+def parameter_bound(step: int) -> float:
+    """Difference allowed in any parameter or EMA entry after `step` steps. Adam divides each gradient entry by
+    its own magnitude, so an entry whose gradient is rounding noise (the attention key bias: softmax ignores it;
+    the goal encoder in a step whose goals are all masked: its gradient is 0 in exact arithmetic) moves by up to lr
+    per step either way in each run, so two runs can differ by 2 lr per step. Measured: at most 1.0e-3 on one
+    2-core machine; 1.18e-3 at step 2 on another (AMD EPYC; the goal encoder's conv_head kernel). The other
+    entries agree far closer, and the moments' bound above is the tight check."""
+    return 2 * LR * step
 
 
 def assert_same_training(workdir, reference, label: str) -> None:
@@ -62,9 +68,9 @@ def assert_same_training(workdir, reference, label: str) -> None:
         scale = max(float(np.max(np.abs(b[k]))) for k in moments)
         gradient = max_difference({k: a[k] for k in moments}, {k: b[k] for k in moments}) / scale
         weights = [k for k in b if k.startswith(("trainable/", "ema/"))]
-        parameter = max_difference({k: a[k] for k in weights}, {k: b[k] for k in weights})
-        print(f"{label}, step {step}: gradient moments {gradient:.3g} (relative), parameters {parameter:.3g}")
-        assert gradient <= GRADIENT_BOUND and parameter <= PARAMETER_BOUND, f"{label}: step {step} differs"
+        parameter, worst = max((max_difference({k: a[k]}, {k: b[k]}), k) for k in weights)
+        print(f"{label}, step {step}: gradient moments {gradient:.3g} (relative), parameters {parameter:.3g} ({worst})")
+        assert gradient <= GRADIENT_BOUND and parameter <= parameter_bound(step), f"{label}: step {step} differs ({worst})"
         assert np.array_equal(a["step"], b["step"]) and np.array_equal(a["rng"], b["rng"])
 
 
