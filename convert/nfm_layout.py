@@ -35,13 +35,12 @@ import jax
 import numpy as np
 
 from convert import layout
-from convert.torch_nomad import ConversionError
+from convert.torch_nomad import ConversionError, listing, problems
 from dcling_jax.models.gnm import GNM, GNMConfig
 from dcling_jax.models.vint import ViNT, ViNTConfig
 from dcling_jax.nn.mobilenet import block_settings
 
 MODELS = {"vint": (ViNT, ViNTConfig), "gnm": (GNM, GNMConfig)}  # the public class's name, lower case
-MAX_LISTED = 8
 
 GNM_ENCODERS = ("obs_mobilenet", "goal_mobilenet")
 VINT_UNUSED = (r"^decoder\.sa_layer\.", r"^(obs|goal)_encoder\._fc\.", r"^decoder\.positional_encoding\.pos_enc$")
@@ -103,11 +102,6 @@ def to_flax(key: str, value: np.ndarray, model: str, num_heads: int = 4) -> list
     return vint_to_flax(key, value, num_heads) if model == "vint" else gnm_to_flax(key, value)
 
 
-def _listing(items: list[str]) -> str:
-    shown = ", ".join(items[:MAX_LISTED])
-    return shown + (f" and {len(items) - MAX_LISTED} more" if len(items) > MAX_LISTED else "")
-
-
 def expected_shapes(model: str, config) -> dict[tuple[str, ...], tuple[int, ...]]:
     """(collection, *path) -> shape of every variable of a fresh `init` of `model` with `config`."""
     module = MODELS[model][0](config)
@@ -151,26 +145,19 @@ def state_dict_to_variables(state: dict[str, np.ndarray], model: str, source: st
             else:
                 filled[where] = array
     missing = ["/".join(p) for p in expected if p not in filled and p not in refused]
-    problems = []
-    if missing:
-        problems.append(f"{len(missing)} variable(s) no entry fills: {_listing(missing)}")
-    if unexpected:
-        problems.append(f"{len(unexpected)} unexpected entries: {_listing(unexpected)}")
-    if wrong:
-        problems.append(f"{len(wrong)} wrong shape(s): {_listing(wrong)}")
-    if not_float:
-        problems.append(f"{len(not_float)} entries not floating point: {_listing(not_float)}")
-    if problems:
+    found = problems(("variable(s) no entry fills", missing), ("unexpected entries", unexpected),
+                     ("wrong shape(s)", wrong), ("entries not floating point", not_float))
+    if found:
         fields = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(config).items())
         raise ConversionError(f"{source}: does not match the public {model} architecture ({fields}): "
-                              + "; ".join(problems) + ".")
+                              + "; ".join(found) + ".")
     cast = collections.Counter(str(a.dtype) for a in filled.values() if a.dtype != np.float32)
     with np.errstate(over="ignore"):
         values = {p: np.ascontiguousarray(a, dtype=np.float32) for p, a in filled.items()}
     not_finite = sorted({"/".join(p) for p, a in values.items() if not np.isfinite(a).all()})
     if not_finite:
         raise ConversionError(f"{source}: {len(not_finite)} variable(s) hold NaN or infinite values: "
-                              f"{_listing(not_finite)}; the file is damaged or comes from a diverged run.")
+                              f"{listing(not_finite)}; the file is damaged or comes from a diverged run.")
     variables: dict = {}
     for where, array in values.items():
         node = variables

@@ -35,9 +35,15 @@ class ConversionError(UserError, ValueError):
     """A checkpoint that cannot be converted; the message names the file and what is wrong with it."""
 
 
-def _listing(items: list[str]) -> str:
+def listing(items: list[str]) -> str:
+    """The first MAX_LISTED items, comma-separated, and how many more."""
     shown = ", ".join(items[:MAX_LISTED])
     return shown + (f" and {len(items) - MAX_LISTED} more" if len(items) > MAX_LISTED else "")
+
+
+def problems(*groups: tuple[str, list[str]]) -> list[str]:
+    """(what, items) -> "N what: listing" for each group that has items."""
+    return [f"{len(items)} {what}: {listing(items)}" for what, items in groups if items]
 
 
 def _torch_archive_root(path: Path) -> str | None:
@@ -90,7 +96,7 @@ def load_state_dict(path: str | Path) -> dict[str, np.ndarray]:
     unreadable = [f"{k} ({v.dtype}, {v.layout}, on {v.device})" for k, v in obj.items() if state[k] is None]
     if unreadable:
         raise ConversionError(
-            f"{path}: {len(unreadable)} tensor(s) cannot be read as dense arrays: {_listing(unreadable)}. "
+            f"{path}: {len(unreadable)} tensor(s) cannot be read as dense arrays: {listing(unreadable)}. "
             "A NoMaD checkpoint holds ordinary dense float tensors; save the model's state_dict again."
         )
     if state and all(k.startswith("module.") for k in state):
@@ -159,7 +165,7 @@ def _describe_load_failure(path: Path, err: Exception) -> str:
         return _vint_message(path)
     classes = sorted(g for g in globals_ if not g.startswith(("torch._utils", "collections.OrderedDict")))
     return (
-        f"{path}: refused to load with weights_only=True: the pickle references {_listing(classes) or 'objects'} "
+        f"{path}: refused to load with weights_only=True: the pickle references {listing(classes) or 'objects'} "
         f"({type(err).__name__}). A NoMaD checkpoint is a plain dict of tensors; a file that needs arbitrary "
         "classes could run code when loaded."
     )
@@ -195,24 +201,18 @@ def state_dict_to_params(
         for k in layout
         if k in state and tuple(state[k].shape) != layout[k].shape
     ]
-    problems = []
-    if missing:
-        problems.append(f"{len(missing)} missing key(s): {_listing(missing)}")
-    if unexpected:
-        problems.append(f"{len(unexpected)} unexpected key(s): {_listing(unexpected)}")
-    if wrong:
-        problems.append(f"{len(wrong)} wrong shape(s): {_listing(wrong)}")
-    if problems:
+    found = problems(("missing key(s)", missing), ("unexpected key(s)", unexpected), ("wrong shape(s)", wrong))
+    if found:
         raise ConversionError(
             f"{source}: does not match the NoMaD architecture "
             f"(encoding_size {config.encoding_size}, context_size {config.context_size}, "
-            f"down_dims {list(config.down_dims)}): " + "; ".join(problems) + ". "
+            f"down_dims {list(config.down_dims)}): " + "; ".join(found) + ". "
             "Check that the file is a NoMaD checkpoint and that the model config matches the one it was trained with."
         )
     not_float = [f"{k} ({state[k].dtype})" for k in layout if not jnp.issubdtype(state[k].dtype, jnp.floating)]
     if not_float:
         raise ConversionError(
-            f"{source}: {len(not_float)} tensor(s) are not floating point: {_listing(not_float)}. NoMaD's weights "
+            f"{source}: {len(not_float)} tensor(s) are not floating point: {listing(not_float)}. NoMaD's weights "
             "are float tensors (float32; float16, bfloat16 and float64 are cast), so the file is damaged or not NoMaD."
         )
     cast = collections.Counter(str(state[k].dtype) for k in layout if state[k].dtype != np.float32)
@@ -221,7 +221,7 @@ def state_dict_to_params(
     not_finite = [k for k, v in values.items() if not np.isfinite(v).all()]
     if not_finite:
         raise ConversionError(
-            f"{source}: {len(not_finite)} tensor(s) hold NaN or infinite values (as float32): {_listing(not_finite)}. "
+            f"{source}: {len(not_finite)} tensor(s) hold NaN or infinite values (as float32): {listing(not_finite)}. "
             "The file is damaged or comes from a diverged training run; use another checkpoint."
         )
     pos_enc = np.asarray(sinusoid_table(config.num_obs_frames + 1, config.encoding_size))
@@ -240,7 +240,7 @@ def state_dict_to_params(
     expected = _expected_shapes(config)
     mismatched = [f"{'/'.join(p)} {flat[p].shape} vs {s}" for p, s in expected.items() if p not in flat or flat[p].shape != s]
     if mismatched or len(flat) != len(expected):
-        raise ConversionError(f"{source}: converted parameters do not match NoMaD.init: {_listing(mismatched)}")
+        raise ConversionError(f"{source}: converted parameters do not match NoMaD.init: {listing(mismatched)}")
     dropped = collections.defaultdict(list)
     for e in layout.values():
         if e.kind == "unused":

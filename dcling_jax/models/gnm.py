@@ -23,8 +23,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dcling_jax.actions import regressed_actions
 from dcling_jax.models.config import RegressionModelConfig
+from dcling_jax.models.regression import RegressionModel
 from dcling_jax.nn.mobilenet import MobileNetV2Features
 
 
@@ -45,9 +45,9 @@ def stack_frames(frames: jax.Array) -> jax.Array:
 LAYER_WIDTHS = (256, 32)  # the MLP after the encodings (linear_layers_0, linear_layers_2)
 
 
-class GNM(nn.Module):
+class GNM(RegressionModel):
     """`encode` (the two encodings concatenated), `decode` (the MLP, with D-CLING's residuals), `heads` (distance
-    and actions); `__call__` is the three in turn."""
+    and actions, `models/regression.py`); `__call__` is the three in turn."""
 
     config: GNMConfig = GNMConfig()
 
@@ -87,12 +87,3 @@ class GNM(nn.Module):
         z = nn.relu(self.linear_layers_2(hidden + residuals[0]))
         self.sow("intermediates", "z", z)
         return z + residuals[1], [hidden, z]
-
-    def heads(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
-        cfg = self.config
-        raw = self.action_predictor_0(z).reshape(len(z), cfg.len_traj_pred, cfg.num_action_params)
-        self.sow("intermediates", "action_raw", raw)
-        return self.dist_predictor_0(z), regressed_actions(raw, cfg.learn_angle)
-
-    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> tuple[jax.Array, jax.Array]:
-        return self.heads(self.decode(self.encode(obs_frames, goal_image, train), train=train)[0])

@@ -25,8 +25,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dcling_jax.actions import regressed_actions
 from dcling_jax.models.config import RegressionModelConfig
+from dcling_jax.models.regression import RegressionModel
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.transformer import TransformerEncoder, sinusoid_table
 
@@ -78,9 +78,9 @@ def layer_widths(config: ViNTConfig) -> tuple[int, ...]:
     return (config.obs_encoding_size, config.obs_encoding_size) + MLP_WIDTHS
 
 
-class ViNT(nn.Module):
+class ViNT(RegressionModel):
     """`encode` (the tokens: observations oldest first, then the goal), `decode` (the decoder, with D-CLING's
-    residuals), `heads` (distance and actions); `__call__` is the three in turn."""
+    residuals), `heads` (distance and actions, `models/regression.py`); `__call__` is the three in turn."""
 
     config: ViNTConfig = ViNTConfig()
 
@@ -111,12 +111,3 @@ class ViNT(nn.Module):
 
     def decode(self, tokens: jax.Array, residuals=None, train: bool = False) -> tuple[jax.Array, list[jax.Array]]:
         return self.decoder(tokens, residuals, train)
-
-    def heads(self, final: jax.Array) -> tuple[jax.Array, jax.Array]:
-        cfg = self.config
-        raw = self.action_predictor_0(final).reshape(len(final), cfg.len_traj_pred, cfg.num_action_params)
-        self.sow("intermediates", "action_raw", raw)
-        return self.dist_predictor_0(final), regressed_actions(raw, cfg.learn_angle)
-
-    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> tuple[jax.Array, jax.Array]:
-        return self.heads(self.decode(self.encode(obs_frames, goal_image, train), train=train)[0])
