@@ -23,8 +23,8 @@ from convert.torch_nomad import ConversionError, load_state_dict, params_to_stat
 from convert.torch_pickle import CheckpointReadError, pickle_globals, read_model_state_dict
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.errors import atomic_file
-from dcling_jax.models.config import NomadConfig
-from dcling_jax.models.store import MODEL_CONFIGS, ModelMeta, check_model_output, save_model
+from dcling_jax.models.config import MODEL_CONFIGS, NomadConfig
+from dcling_jax.models.store import ModelMeta, check_model_output, save_model
 
 MODEL_NAMES = {"nomad": "NoMaD", "vint": "ViNT", "gnm": "GNM"}
 PUBLIC_CLASSES = {"ViNT": "vint", "GNM": "gnm"}  # the public model classes' names -> our model names

@@ -36,8 +36,9 @@ import numpy as np
 
 from convert import layout
 from convert.torch_nomad import ConversionError, listing, problems
-from dcling_jax.models.gnm import GNM, GNMConfig
-from dcling_jax.models.vint import ViNT, ViNTConfig
+from dcling_jax.models.config import GNMConfig, ViNTConfig
+from dcling_jax.models.gnm import GNM
+from dcling_jax.models.vint import ViNT
 from dcling_jax.nn.mobilenet import block_settings
 
 MODELS = {"vint": (ViNT, ViNTConfig), "gnm": (GNM, GNMConfig)}  # the public class's name, lower case

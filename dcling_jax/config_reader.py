@@ -9,7 +9,7 @@ suggests the closest key, so the project keeps this small module.
 
 Types understood: bool, int (an integral float is accepted), float (PyYAML reads `1e-4`, without a dot, as a
 string; it is accepted), str, `X | None`, `tuple[X, ...]` and fixed tuples (from lists), `dict[str, X]`, and
-nested dataclasses. In a `dict[str, D]` whose dataclass D has a `name` field, each entry's key is its name
+nested dataclasses (an instance of the field's dataclass, or of one in its union, is taken as it is). In a `dict[str, D]` whose dataclass D has a `name` field, each entry's key is its name
 (`datasets: {recon: {...}}` gives a DatasetSpec named recon).
 """
 
@@ -133,6 +133,8 @@ def _unknown_key(key, valid: Sequence[str], where: str, retired: Mapping[str, st
 
 def _coerce(tp, value, where: str):
     origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if dataclasses.is_dataclass(value) and type(value) in (args if origin in (typing.Union, types.UnionType) else (tp,)):
+        return value  # read already (a caller that reads a nested part itself: the method's model config)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None

@@ -11,6 +11,8 @@ G goals):
 - noise: init (B, S, 8, 2) and one (B, S, 8, 2) per denoising step, standard normal (`draw_noise`).
 - waypoints: (B, S, 8, 2) in spacing units (`actions.get_action` of the sampled normalised deltas); distances
   (B,) in frames.
+ViNT and GNM (`method.regresses`) regress one trajectory (len_traj_pred waypoints): their context is that
+result, `sample_waypoints` gives its positions S times and draws nothing, and they always see the goal.
 """
 
 from __future__ import annotations
@@ -22,13 +24,16 @@ from dcling_jax import diffusion
 from dcling_jax.actions import ActionStats, get_action
 from dcling_jax.data.images import imagenet_normalize
 from dcling_jax.methods import Method
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.config import ModelConfig, NomadConfig
 
 
-def encode(method: Method, config: NomadConfig, params, obs, goals, goal_mask, obs_depth=None):
+def encode(method: Method, config: ModelConfig, params, obs, goals, goal_mask, obs_depth=None):
     """-> (context with leading B, distances (B,) frames)."""
     if obs.dtype == jnp.uint8:
         obs, goals = imagenet_normalize(obs), imagenet_normalize(goals)
+    if method.regresses and obs.shape[0] != goals.shape[0]:  # one window for every goal: ViNT and GNM take B of each
+        obs = jnp.broadcast_to(obs, goals.shape[:1] + obs.shape[1:])
+        obs_depth = None if obs_depth is None else jnp.broadcast_to(obs_depth, goals.shape[:1] + obs_depth.shape[1:])
     context = method.encode(config, params, obs, goals, goal_mask, obs_depth)
     return context, method.predict_distance(config, params, context)[:, 0]
 
@@ -54,14 +59,17 @@ def to_waypoints(actions: jax.Array, rows: int, stats: ActionStats) -> jax.Array
     return get_action(actions, stats).reshape((rows, -1) + actions.shape[1:])
 
 
-def sample_waypoints(method: Method, config: NomadConfig, stats: ActionStats, params, context, key, num_samples: int):
+def sample_waypoints(method: Method, config: ModelConfig, stats: ActionStats, params, context, key, num_samples: int):
     """context with leading B -> waypoints (B, num_samples, 8, 2), the noise drawn from `key`."""
+    if method.regresses:
+        positions = context["actions"][:, None, :, :2]
+        return jnp.broadcast_to(positions, (positions.shape[0], num_samples) + positions.shape[2:])
     rows = jax.tree.leaves(context)[0].shape[0]
     result = denoise(method, config, params, context, *draw_noise(key, config, rows, num_samples))
     return to_waypoints(result.actions, rows, stats)
 
 
-def sample(method: Method, config: NomadConfig, stats: ActionStats, params, obs, goals, goal_mask, obs_depth, key,
+def sample(method: Method, config: ModelConfig, stats: ActionStats, params, obs, goals, goal_mask, obs_depth, key,
            num_samples: int):
     """Encode, predict distances and sample: -> (waypoints (B, num_samples, 8, 2), distances (B,), context)."""
     context, distances = encode(method, config, params, obs, goals, goal_mask, obs_depth)

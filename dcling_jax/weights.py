@@ -9,8 +9,9 @@ Sources:
 
 `read_checkpoint` reads the first two as a `PolicyCheckpoint` (what `navigation.Policy` runs);
 `read_nomad_checkpoint` and `load_nomad_params` are the same for NoMaD alone (what `dcling export-torch`
-writes back); `load_init` is the pre-trained NoMaD that `dcling train --init` and the experiments start from.
-Parameters come back as numpy trees; every refusal is a UserError naming the file.
+writes back); `load_init` is the pre-trained model (NoMaD, ViNT or GNM) that `dcling train --init` and the
+experiments start from. Weights come back as numpy trees in the method's form (`Method.weights`: NoMaD's
+parameters; ViNT's and GNM's with their BatchNorm statistics); every refusal is a UserError naming the file.
 """
 
 from __future__ import annotations
@@ -22,22 +23,22 @@ import jax
 import numpy as np
 
 from dcling_jax.actions import ActionStats
+from dcling_jax.config_reader import read
 from dcling_jax.errors import UserError
 from dcling_jax.methods import get_method
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.config import MODEL_CONFIGS, ModelConfig, NomadConfig, model_type
 from dcling_jax.models.store import is_model_checkpoint, load_buffers, load_model
 
 DEFAULT_MAX_DEPTH_M = 10.0
-NOMAD_METHODS = ("nomad", "nomad_ft")
 
 
 @dataclasses.dataclass(frozen=True)
 class PolicyCheckpoint:
-    """What a checkpoint holds for inference. params: numpy parameter tree of the method's model; buffers: the
+    """What a checkpoint holds for inference. params: the method's weights (numpy; `Method.weights`); buffers: the
     converted source file's buffers by state_dict key (NoMaD's `pos_enc`), empty when the checkpoint keeps none."""
 
     method: str
-    config: NomadConfig
+    config: ModelConfig
     params: dict
     action_stats: ActionStats
     max_depth_m: float
@@ -52,17 +53,14 @@ def read_checkpoint(ckpt_dir: str | Path) -> PolicyCheckpoint:
     path = Path(ckpt_dir).absolute()
     if is_model_checkpoint(path):
         params, meta = load_model(path)
-        if meta.model != "nomad":
-            raise UserError(
-                f"{path} holds a {meta.model} model ({meta.extra.get('converted_from', 'converted')}); only NoMaD "
-                "checkpoints run as policies and start training so far (`dcling export-torch` writes this one back)"
-            )
+        if get_method(meta.method).model_type != meta.model:
+            raise UserError(f"{path}/model.json: method {meta.method!r} is not a method of its model {meta.model!r}")
         max_depth_m = float(meta.extra.get("max_depth_m", DEFAULT_MAX_DEPTH_M))
         return PolicyCheckpoint(
             meta.method,
             meta.config,
             params,
-            ActionStats.from_dict(meta.action_stats),
+            ActionStats.from_dict(meta.action_stats) if meta.action_stats else ActionStats(),  # {}: a regressor's
             max_depth_m,
             str(path),
             load_buffers(path),
@@ -87,11 +85,12 @@ def _read_training_run(path: Path) -> PolicyCheckpoint:
             raise CheckpointError(f"checkpoint {path}/{restored.step}: metadata lacks {key!r}; was it written by `dcling train`?")
     method = get_method(restored.metadata["method"])
     params = method.merge(restored.frozen or {}, restored.state["ema"])
+    weights = method.weights(params, restored.state.get("batch_stats", {}))
     max_depth_m = float(restored.metadata.get("config", {}).get("max_depth_m", DEFAULT_MAX_DEPTH_M))
     return PolicyCheckpoint(
         method.name,
-        NomadConfig.from_dict(restored.metadata["model"]),
-        jax.tree.map(np.asarray, params),
+        read(MODEL_CONFIGS[method.model_type], restored.metadata["model"], "model"),
+        jax.tree.map(np.asarray, weights),
         ActionStats.from_dict(restored.metadata["action_stats"]),
         max_depth_m,
         f"{path}/{restored.step}",
@@ -102,9 +101,9 @@ def read_nomad_checkpoint(ckpt_dir: str | Path) -> PolicyCheckpoint:
     """`read_checkpoint` of a checkpoint of method nomad or nomad_ft; any other method is refused (for
     export-torch, which writes a PyTorch NoMaD state_dict)."""
     ckpt = read_checkpoint(ckpt_dir)
-    if ckpt.method not in NOMAD_METHODS:
+    if get_method(ckpt.method).model_type != "nomad" or not get_method(ckpt.method).is_base:
         raise UserError(
-            f"{ckpt.source} holds a {ckpt.method!r} model; only NoMaD checkpoints (methods {list(NOMAD_METHODS)}) "
+            f"{ckpt.source} holds a {ckpt.method!r} model; only NoMaD checkpoints (methods nomad, nomad_ft) "
             "can be written as a PyTorch NoMaD state_dict"
         )
     return ckpt
@@ -116,19 +115,30 @@ def load_nomad_params(ckpt_dir: str | Path) -> tuple[dict, NomadConfig]:
     return ckpt.params, ckpt.config
 
 
-def load_init(path: Path, model_config: NomadConfig) -> dict:
-    """Pre-trained NoMaD parameters from a .pth, a model checkpoint or a nomad/nomad_ft training run, for a run
-    whose model config is `model_config`."""
+def load_init(path: Path, model_config: ModelConfig) -> dict:
+    """The pre-trained base model's weights for a run whose model config is `model_config`: NoMaD's from a .pth,
+    a model checkpoint or a nomad / nomad_ft training run; ViNT's or GNM's from a model checkpoint (`dcling
+    convert` of the public file) or a vint / vint_ft (gnm / gnm_ft) training run."""
     path = Path(path)
+    model = model_type(model_config)
     if path.suffix in (".pth", ".pt"):
+        if model != "nomad":
+            raise UserError(f"--init {path}: convert the {model} file first (`dcling convert {path} --out DIR`) and "
+                            "pass DIR")
         from convert.torch_nomad import load_state_dict, state_dict_to_params
 
         params, _ = state_dict_to_params(load_state_dict(path), model_config, source=str(path))
         return params
-    params, config = load_nomad_params(path)
-    if config != model_config:
+    ckpt = read_checkpoint(path)
+    method = get_method(ckpt.method)
+    if method.model_type != model or not method.is_base:
         raise UserError(
-            f"--init {path} holds a NoMaD with model config {config.to_dict()}, but this run's config asks for "
-            f"{model_config.to_dict()}; make the run's model keys match the checkpoint"
+            f"--init {ckpt.source} holds a {ckpt.method!r} model; this run starts from a pre-trained {model} (a "
+            f"checkpoint of method {model} or {model}_ft)"
         )
-    return params
+    if ckpt.config != model_config:
+        raise UserError(
+            f"--init {path} holds a {model} with model config {dataclasses.asdict(ckpt.config)}, but this run's config "
+            f"asks for {dataclasses.asdict(model_config)}; make the run's model keys match the checkpoint"
+        )
+    return ckpt.params

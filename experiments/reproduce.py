@@ -1,6 +1,11 @@
 """Reproduce the paper's experiments in simulation, from one command.
 
-    python experiments/reproduce.py --scale {smoke,small,full} [--init nomad.pth] [--out DIR]
+    python experiments/reproduce.py --scale {smoke,small,full} [--model {nomad,vint,gnm}] [--init CKPT] [--out DIR]
+
+`--model` picks the navigation foundation model whose methods are compared (default NoMaD, the paper's): its
+zero-shot model and its four fine-tunings (`FAMILIES`; for ViNT: vint, vint_ft, vint_ef, vint_dcling_rgb,
+vint_dcling), with the scale file's `models:` overrides for that model added to both training configs. Below,
+"NoMaD" stands for the model chosen.
 
 Stages (one line each as they start and end; a marker file in DIR/.stages per finished stage, so a rerun with
 the same DIR skips what is done, and an interrupted training run resumes from its newest checkpoint):
@@ -30,7 +35,7 @@ the same DIR skips what is done, and an interrupted training run resumes from it
    paired: the methods' paired differences with 95 % intervals, offline per sequence (every dataset, and the
    office frames with an obstacle ahead) and in closed loop per trial.
 
-Output in DIR (default experiments/results/<scale>): table{1,2,3}.md and .json, paired.{md,json}, diversity.{png,md,json},
+Output in DIR (default experiments/results/<scale>, for ViNT and GNM <scale>_<model>): table{1,2,3}.md and .json, paired.{md,json}, diversity.{png,md,json},
 figure5_waypoints.png, offline_predictions.npz, closed_loop/<localization>/<model>/ (summaries, a top view per trial),
 runs/<name>/ (checkpoints, TensorBoard events and the run's config.yaml), configs/<name>.yaml (every training
 config as run), reproduce_config.yaml (the scale file and the arguments; a rerun with other settings into the
@@ -60,44 +65,72 @@ EXPERIMENTS = Path(__file__).resolve().parent
 CONFIGS = EXPERIMENTS / "configs"
 SCALES_DIR = EXPERIMENTS / "scales"
 SCALES = ("smoke", "small", "full")
-FINETUNE_METHODS = ("nomad_ft", "nomad_ef", "dcling_rgb", "dcling")
-ZERO_SHOT = "nomad"
-MODELS = (ZERO_SHOT,) + FINETUNE_METHODS
 REFERENCES = tuple(REFERENCE_CONTROLLERS)  # the closed-loop reference rows: expert, route
-TITLES = {
-    "expert": "expert (upper bound)",
-    "route": "along the mapped route (lower bound)",
-    "nomad": "NoMaD (zero-shot)",
-    "nomad_ft": "NoMaD-FT",
-    "nomad_ef": "NoMaD-EF",
-    "dcling_rgb": "D-CLING (RGB only)",
-    "dcling": "D-CLING (RGB-D)",
-    "straight": "straight ahead",
+REFERENCE_TITLES = {"expert": "expert (upper bound)", "route": "along the mapped route (lower bound)",
+                    "straight": "straight ahead"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """The methods one reproduction compares: a model's zero-shot method and its four fine-tunings (full, early
+    fusion, D-CLING with an RGB-only copy, D-CLING), as method names, and their titles in the tables."""
+
+    label: str  # the model's name in titles
+    zero_shot: str
+    finetune: tuple[str, str, str, str]
+
+    @property
+    def models(self) -> tuple[str, ...]:
+        return (self.zero_shot,) + self.finetune
+
+    @property
+    def table3_models(self) -> tuple[str, str]:
+        return self.finetune[2:]
+
+    @property
+    def pairs(self) -> tuple[tuple[str, str], ...]:
+        """(a, b): a row of paired differences a - b, in the offline and the closed-loop tables."""
+        ft, ef, rgb, dcling = self.finetune
+        return ((dcling, ft), (dcling, ef), (dcling, rgb), (dcling, self.zero_shot), (ft, self.zero_shot),
+                (ef, self.zero_shot), (rgb, self.zero_shot))
+
+    @property
+    def titles(self) -> dict[str, str]:
+        ft, ef, rgb, dcling = self.finetune
+        return {**REFERENCE_TITLES, self.zero_shot: f"{self.label} (zero-shot)", ft: f"{self.label}-FT",
+                ef: f"{self.label}-EF", rgb: "D-CLING (RGB only)", dcling: "D-CLING (RGB-D)"}
+
+
+FAMILIES = {
+    "nomad": Family("NoMaD", "nomad", ("nomad_ft", "nomad_ef", "dcling_rgb", "dcling")),
+    "vint": Family("ViNT", "vint", ("vint_ft", "vint_ef", "vint_dcling_rgb", "vint_dcling")),
+    "gnm": Family("GNM", "gnm", ("gnm_ft", "gnm_ef", "gnm_dcling_rgb", "gnm_dcling")),
 }
 TABLE1_SCENARIOS = ("basic_obstacle", "dynamic_corridor", "long_range")
 TABLE3_SCENARIOS = ("single_obstacle", "multi_obstacle")
-TABLE3_MODELS = ("dcling_rgb", "dcling")
-ZERO_SHOT_SCENARIO = "basic_obstacle_fisheye"  # basic_obstacle with the pre-training camera: zero-shot NoMaD only
+ZERO_SHOT_SCENARIO = "basic_obstacle_fisheye"  # basic_obstacle with the pre-training camera: the zero-shot model only
 GROUND_TRUTH, LEARNED, REFERENCE = "ground_truth", "learned", "reference"
 
 
-def closed_loop_jobs(learned_localization: bool) -> list[tuple[str, str, str]]:
+def closed_loop_jobs(family: Family, learned_localization: bool) -> list[tuple[str, str, str]]:
     """(localization or "reference", model or reference controller, scenario) of every closed-loop stage."""
     scenarios = TABLE1_SCENARIOS + TABLE3_SCENARIOS + (ZERO_SHOT_SCENARIO,)
     jobs = [(REFERENCE, r, s) for r in REFERENCES for s in scenarios]
-    jobs += [(GROUND_TRUTH, m, s) for m in MODELS for s in TABLE1_SCENARIOS]
-    jobs += [(GROUND_TRUTH, m, s) for m in TABLE3_MODELS for s in TABLE3_SCENARIOS]
-    jobs += [(GROUND_TRUTH, ZERO_SHOT, ZERO_SHOT_SCENARIO)]
+    jobs += [(GROUND_TRUTH, m, s) for m in family.models for s in TABLE1_SCENARIOS]
+    jobs += [(GROUND_TRUTH, m, s) for m in family.table3_models for s in TABLE3_SCENARIOS]
+    jobs += [(GROUND_TRUTH, family.zero_shot, ZERO_SHOT_SCENARIO)]
     if learned_localization:
-        jobs += [(LEARNED, m, s) for m in MODELS for s in TABLE1_SCENARIOS]
+        jobs += [(LEARNED, m, s) for m in family.models for s in TABLE1_SCENARIOS]
     return jobs
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scale", choices=SCALES, required=True, help="experiments/scales/reproduce_<scale>.yaml")
-    p.add_argument("--init", type=Path, help="pre-trained NoMaD (nomad.pth, a model checkpoint or a NoMaD run); skips pre-training")
-    p.add_argument("--out", type=Path, help="results folder (default experiments/results/<scale>)")
+    p.add_argument("--model", choices=tuple(FAMILIES), default="nomad", help="the model whose methods are compared")
+    p.add_argument("--init", type=Path, help="the pre-trained model (nomad.pth, a model checkpoint or a training run "
+                   "of the model's full fine-tuning); skips pre-training")
+    p.add_argument("--out", type=Path, help="results folder (default experiments/results/<scale>[_<model>])")
     return p.parse_args(argv)
 
 
@@ -185,6 +218,8 @@ class Scale:
     figure5: Figure5
     closed_loop: ClosedLoop
     xla_flags: str | None = None  # set before JAX starts its backend
+    models: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+    """Per model other than NoMaD (`--model`): overrides added to both training configs (its preset, its loss)."""
 
 
 def load_scale(path: Path) -> tuple[dict, Scale]:
@@ -227,11 +262,12 @@ def domain_block(data_dir: Path, domain: str, train: bool) -> tuple[str, dict]:
     return name, block
 
 
-def train_config(training: Training, method: str, run_name: str, datasets: dict, data_config: Path):
+def train_config(training: Training, method: str, run_name: str, datasets: dict, data_config: Path,
+                 model_overrides: tuple[str, ...] = ()):
     from dcling_jax.training.config import load_config
 
     extra = [f"run_name={run_name}", f"datasets={json.dumps(datasets)}", f"data_config={json.dumps(str(data_config))}"]
-    return load_config(CONFIGS / training.config, list(training.overrides) + extra, method)
+    return load_config(CONFIGS / training.config, list(training.overrides) + list(model_overrides) + extra, method)
 
 
 def save_config(out: Path, name: str, cfg) -> None:
@@ -271,7 +307,7 @@ def _interventions(summary: dict | None) -> str:
 
 
 def closed_loop_table(out: Path, name: str, title: str, localization: str, models: tuple[str, ...],
-                      columns: tuple[tuple[str, str], ...], trials: int) -> None:
+                      columns: tuple[tuple[str, str], ...], trials: int, titles: dict[str, str]) -> None:
     """A closed-loop table: the reference rows, then `models`; `columns` (scenario, "success" or
     "interventions"). A model's cell is marked `*` when it does no better than the lower bound (the route row)."""
     cell = {"success": _success, "interventions": _interventions}
@@ -288,7 +324,7 @@ def closed_loop_table(out: Path, name: str, title: str, localization: str, model
                 summary["success_rate"] <= lower["success_rate"] if kind == "success"
                 else summary["interventions_per_trial"]["mean"] >= lower["interventions_per_trial"]["mean"])
             cells.append(cell[kind](summary) + ("*" if no_better else ""))
-        lines.append(f"| {TITLES[model]} | " + " | ".join(cells) + " |")
+        lines.append(f"| {titles[model]} | " + " | ".join(cells) + " |")
     how = ("the policy's own distance head" if localization == LEARNED
            else "ground truth (the map node nearest the robot)")
     lines += ["", f"{trials} trial{'s' * (trials != 1)} per scenario and model; localisation on the map with {how}; map nodes one second of "
@@ -298,19 +334,16 @@ def closed_loop_table(out: Path, name: str, title: str, localization: str, model
     write_table(out, name, "\n".join(lines) + "\n", data)
 
 
-def closed_loop_tables(out: Path, trials: int, learned_localization: bool) -> None:
+def closed_loop_tables(out: Path, family: Family, trials: int, learned_localization: bool) -> None:
     table1_columns = (("basic_obstacle", "success"), ("dynamic_corridor", "success"), ("long_range", "interventions"))
-    closed_loop_table(out, "table1", "Table I: closed-loop navigation", GROUND_TRUTH, MODELS,
-                      table1_columns + ((ZERO_SHOT_SCENARIO, "success"),), trials)
+    closed_loop_table(out, "table1", "Table I: closed-loop navigation", GROUND_TRUTH, family.models,
+                      table1_columns + ((ZERO_SHOT_SCENARIO, "success"),), trials, family.titles)
     if learned_localization:
-        closed_loop_table(out, "table1_learned", "Table I with learned localisation", LEARNED, MODELS, table1_columns, trials)
-    closed_loop_table(out, "table3", "Table III: RGB vs RGB-D conditioning", GROUND_TRUTH, TABLE3_MODELS,
-                      tuple((s, k) for s in TABLE3_SCENARIOS for k in ("success", "interventions")), trials)
-
-
-# (a, b): a row of paired differences a - b, in the offline and the closed-loop tables
-PAIRS = (("dcling", "nomad_ft"), ("dcling", "nomad_ef"), ("dcling", "dcling_rgb"), ("dcling", ZERO_SHOT),
-         ("nomad_ft", ZERO_SHOT), ("nomad_ef", ZERO_SHOT), ("dcling_rgb", ZERO_SHOT))
+        closed_loop_table(out, "table1_learned", "Table I with learned localisation", LEARNED, family.models,
+                          table1_columns, trials, family.titles)
+    closed_loop_table(out, "table3", "Table III: RGB vs RGB-D conditioning", GROUND_TRUTH, family.table3_models,
+                      tuple((s, k) for s in TABLE3_SCENARIOS for k in ("success", "interventions")), trials,
+                      family.titles)
 
 
 def _difference(a, b, digits: int) -> str:
@@ -323,10 +356,10 @@ def _difference(a, b, digits: int) -> str:
     return f"{mean:+.{digits}f}" + ("" if lo is None else f" [{lo:+.{digits}f}, {hi:+.{digits}f}]")
 
 
-def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
+def paired_tables(out: Path, family: Family, office: str, learned_localization: bool) -> None:
     """paired.md / .json: the methods compared on the same sequences and the same trials. Offline, the paired
     difference of per-sequence ADE (metres; every model's first sample, the sequences of Table II), on every
-    dataset and on the office frames with an obstacle ahead, for PAIRS and for every model against the straight
+    dataset and on the office frames with an obstacle ahead, for the family's pairs and for every model against the straight
     baseline; closed loop, the paired difference of per-trial success (trial k is the same scene for every model)
     and of interventions on long_range. Each cell: the mean difference and its 95 % t interval; negative ADE and
     positive success favour the first model."""
@@ -334,15 +367,16 @@ def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
     datasets = list(dict.fromkeys(k.split("/")[0] for k in predictions))
     errors = {  # (dataset, model) -> per-sequence ADE of the first sample
         (d, m): np.linalg.norm(predictions[f"{d}/{m}"][:, 0] - predictions[f"{d}/labels_m"], axis=-1).mean(-1)
-        for d in datasets for m in MODELS + ("straight",)
+        for d in datasets for m in family.models + ("straight",)
     }
+    titles = family.titles
 
     def ade(dataset: str, model: str, subset: str | None = None) -> np.ndarray:
         per_sequence = errors[dataset, model]
         return per_sequence if subset is None else per_sequence[predictions[f"{dataset}/subset/{subset}"]]
 
     columns = [(d, None) for d in datasets] + [(office, "obstacle_ahead")]
-    rows = list(PAIRS) + [(m, "straight") for m in MODELS]
+    rows = list(family.pairs) + [(m, "straight") for m in family.models]
     lines = ["# Paired differences", "", "## Offline: per-sequence ADE, first model minus second (m)", "",
              "| first - second | " + " | ".join(d.removeprefix("sim_") + (f" ({s.replace('_', ' ')})" if s else "")
                                               for d, s in columns) + " |",
@@ -351,8 +385,8 @@ def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
     for a, b in rows:
         cells = {f"{d}/{s or 'all'}": _difference(ade(d, a, s), ade(d, b, s), 3) for d, s in columns}
         data["offline_ade_m"][f"{a} - {b}"] = cells
-        lines.append(f"| {TITLES[a]} - {TITLES[b]} | " + " | ".join(cells.values()) + " |")
-    counts = {f"{d}/{s or 'all'}": len(ade(d, MODELS[0], s)) for d, s in columns}
+        lines.append(f"| {titles[a]} - {titles[b]} | " + " | ".join(cells.values()) + " |")
+    counts = {f"{d}/{s or 'all'}": len(ade(d, family.zero_shot, s)) for d, s in columns}
     lines += ["", "Sequences per column: " + ", ".join(f"{k} {n}" for k, n in counts.items()) + "."]
 
     for localization in (GROUND_TRUTH,) + ((LEARNED,) if learned_localization else ()):
@@ -362,7 +396,7 @@ def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
                       "(1 / 0) and long_range interventions, first model minus second", "",
                   "| first - second | " + " | ".join(f"{s} {k}" for s, k in scenarios) + " |",
                   "|---|" + "---|" * len(scenarios)]
-        for a, b in PAIRS:
+        for a, b in family.pairs:
             cells = {}
             for scenario, kind in scenarios:
                 first, second = (closed_loop_summary(out, localization, m, scenario) for m in (a, b))
@@ -373,11 +407,11 @@ def paired_tables(out: Path, office: str, learned_localization: bool) -> None:
                 cells[f"{scenario}/{kind}"] = _difference([float(t[key]) for t in first["per_trial"]],
                                                           [float(t[key]) for t in second["per_trial"]], 2)
             data["closed_loop"].setdefault(localization, {})[f"{a} - {b}"] = cells
-            lines.append(f"| {TITLES[a]} - {TITLES[b]} | " + " | ".join(cells.values()) + " |")
+            lines.append(f"| {titles[a]} - {titles[b]} | " + " | ".join(cells.values()) + " |")
     write_table(out, "paired", "\n".join(lines) + "\n", data)
 
 
-def figure5(path: Path, predictions: dict, dataset: str, count: int) -> None:
+def figure5(path: Path, family: Family, predictions: dict, dataset: str, count: int) -> None:
     """Top views of `count` sequences: the ground truth and each fine-tuned model's first sample (metres)."""
     import matplotlib
 
@@ -387,12 +421,12 @@ def figure5(path: Path, predictions: dict, dataset: str, count: int) -> None:
     labels = predictions[f"{dataset}/labels_m"]
     count = min(count, len(labels))
     fig, axes = plt.subplots(1, count, figsize=(3.0 * count, 3.4), squeeze=False)
-    colours = dict(zip(FINETUNE_METHODS, ("tab:orange", "tab:purple", "tab:green", "tab:blue")))
+    colours = dict(zip(family.finetune, ("tab:orange", "tab:purple", "tab:green", "tab:blue")))
     for i, ax in enumerate(axes[0]):
         ax.plot(-labels[i, :, 1], labels[i, :, 0], "k.-", lw=2, label="ground truth")
-        for method in FINETUNE_METHODS:
+        for method in family.finetune:
             path_m = predictions[f"{dataset}/{method}"][i, 0]
-            ax.plot(-path_m[:, 1], path_m[:, 0], ".-", color=colours[method], lw=1.2, label=TITLES[method])
+            ax.plot(-path_m[:, 1], path_m[:, 0], ".-", color=colours[method], lw=1.2, label=family.titles[method])
         ax.plot([0], [0], "ko", ms=4)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(f"{dataset} test sequence {i}", fontsize=8)
@@ -411,9 +445,16 @@ def figure5(path: Path, predictions: dict, dataset: str, count: int) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    out = (args.out or EXPERIMENTS / "results" / args.scale).absolute()
+    family = FAMILIES[args.model]
+    default_out = EXPERIMENTS / "results" / (args.scale if args.model == "nomad" else f"{args.scale}_{args.model}")
+    out = (args.out or default_out).absolute()
     raw, scale = load_scale(SCALES_DIR / f"reproduce_{args.scale}.yaml")
+    if args.model != "nomad" and args.model not in scale.models:
+        raise SystemExit(f"reproduce_{args.scale}.yaml: `models:` has no entry for {args.model} (its preset and loss)")
+    model_overrides = scale.models.get(args.model, ())
     settings = {"scale": args.scale, "init": str(args.init.absolute()) if args.init else None, "config": raw}
+    if args.model != "nomad":  # NoMaD's settings stay as they were recorded before there was a choice
+        settings["model"] = args.model
     check_settings(out, settings)
     if scale.xla_flags:  # before JAX starts its backend
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {scale.xla_flags}".strip()
@@ -430,8 +471,8 @@ def main(argv=None) -> int:
     domains = PRETRAIN_DOMAINS + ("office",)
 
     names = [f"data/{d}" for d in domains] + ([] if args.init else ["pretrain"])
-    names += [f"finetune/{m}" for m in FINETUNE_METHODS] + ["offline", "diversity", "figure5"]
-    jobs = closed_loop_jobs(loop.learned_localization)
+    names += [f"finetune/{m}" for m in family.finetune] + ["offline", "diversity", "figure5"]
+    jobs = closed_loop_jobs(family, loop.learned_localization)
     names += [f"closed_loop/{where}/{m}/{s}" for where, m, s in jobs]
     stages = Stages(out, names)
 
@@ -440,14 +481,16 @@ def main(argv=None) -> int:
         stages.run(f"data/{domain}", lambda d=domain, n=count, k=i: generate_dataset(d, n, seed + 1000 * k, data_dir / d, image_size))
 
     pretrain_sets = dict(domain_block(data_dir, d, train=True) for d in PRETRAIN_DOMAINS)
-    pretrain_cfg = train_config(scale.pretrain, "nomad_ft", "pretrain", pretrain_sets, data_dir / PRETRAIN_DOMAINS[0] / "data_config.yaml")
+    pretrain_cfg = train_config(scale.pretrain, family.finetune[0], "pretrain", pretrain_sets,
+                                data_dir / PRETRAIN_DOMAINS[0] / "data_config.yaml", model_overrides)
     model_cfg = pretrain_cfg.model
     finetune_sets = dict([domain_block(data_dir, "office", train=True)] + [domain_block(data_dir, d, train=False) for d in PRETRAIN_DOMAINS])
     finetune_cfgs = {  # one protocol file: the methods differ in nothing else
-        m: train_config(scale.finetune, m, m, finetune_sets, data_dir / "office" / "data_config.yaml")
-        for m in FINETUNE_METHODS
+        m: train_config(scale.finetune, m, m, finetune_sets, data_dir / "office" / "data_config.yaml", model_overrides)
+        for m in family.finetune
     }
-    if finetune_cfgs[FINETUNE_METHODS[0]].model != model_cfg:
+    first = finetune_cfgs[family.finetune[0]]
+    if first.model != model_cfg:
         raise SystemExit(f"{scale.finetune.config}: the fine-tuning model must be the pre-training model "
                          f"{model_cfg.to_dict()}")
 
@@ -465,13 +508,13 @@ def main(argv=None) -> int:
         save_config(out, m, cfg)
         stages.run(f"finetune/{m}", lambda cfg=cfg, m=m: fit(cfg, runs / m, pretrained()))
 
-    policies = load_policies(pretrained(), model_cfg, finetune_cfgs[FINETUNE_METHODS[0]], runs)
-    specs = finetune_cfgs[FINETUNE_METHODS[0]].dataset_specs()
+    policies = load_policies(family, pretrained(), model_cfg, first, runs)
+    specs = first.dataset_specs()
     office = specs[0].name
-    stages.run("offline", lambda: offline_stage(out, policies, specs, scale.offline, seed))
-    stages.run("diversity", lambda: diversity_stage(out, policies, specs[0], scale.diversity.samples, seed))
-    stages.run("figure5", lambda: figure5(out / "figure5_waypoints.png", dict(np.load(out / "offline_predictions.npz")),
-                                          office, scale.figure5.sequences))
+    stages.run("offline", lambda: offline_stage(out, family, policies, specs, scale.offline, seed))
+    stages.run("diversity", lambda: diversity_stage(out, family, policies, specs[0], scale.diversity.samples, seed))
+    stages.run("figure5", lambda: figure5(out / "figure5_waypoints.png", family,
+                                          dict(np.load(out / "offline_predictions.npz")), office, scale.figure5.sequences))
 
     from dcling_jax.navigation.topomap import NavigatorController
     from dcling_jax.sim.episodes import ExpertController, evaluate_scenario
@@ -489,46 +532,47 @@ def main(argv=None) -> int:
 
         stages.run(f"closed_loop/{where}/{model}/{scenario}", episodes)
 
-    closed_loop_tables(out, loop.trials, loop.learned_localization)
-    paired_tables(out, office, loop.learned_localization)
+    closed_loop_tables(out, family, loop.trials, loop.learned_localization)
+    paired_tables(out, family, office, loop.learned_localization)
     print(f"results in {out}: table1.md, table2.md, table3.md, paired.md, diversity.png, figure5_waypoints.png", flush=True)
     return 0
 
 
-def load_policies(nomad_params: dict, model_cfg, finetune_cfg, runs: Path) -> dict:
-    """Zero-shot NoMaD (the pre-trained parameters) and the four fine-tuned models, as navigation Policies."""
+def load_policies(family: Family, pretrained: dict, model_cfg, finetune_cfg, runs: Path) -> dict:
+    """The zero-shot model (the pre-trained weights) and the four fine-tuned models, as navigation Policies."""
     from dcling_jax.methods import get_method
     from dcling_jax.navigation.policy import Policy
 
-    # The network of zero-shot NoMaD is nomad_ft's (the methods differ only in what trains), so it shares the
-    # fine-tuned NoMaD's compiled functions.
-    zero_shot = Policy(get_method("nomad_ft"), model_cfg, nomad_params, finetune_cfg.action_stats(),
+    # The network of the zero-shot model is its full fine-tuning's (the methods differ only in what trains), so it
+    # shares the fine-tuned model's compiled functions.
+    zero_shot = Policy(get_method(family.finetune[0]), model_cfg, pretrained, finetune_cfg.action_stats(),
                        finetune_cfg.max_depth_m)
-    return {ZERO_SHOT: zero_shot} | {m: Policy.from_checkpoint(runs / m / "checkpoints") for m in FINETUNE_METHODS}
+    return {family.zero_shot: zero_shot} | {m: Policy.from_checkpoint(runs / m / "checkpoints") for m in family.finetune}
 
 
-def offline_stage(out: Path, policies: dict, specs: list, settings: Offline, seed: int) -> None:
+def offline_stage(out: Path, family: Family, policies: dict, specs: list, settings: Offline, seed: int) -> None:
     from dcling_jax.evaluation import offline
 
     results, predictions = offline.run_benchmark(
         policies, specs, settings.sequences, seed, settings.num_samples, settings.ndtw_threshold_m, settings.batch_size
     )
-    results["models"] = {m: TITLES[m] for m in policies}
-    titles = {s.name: ("office (fine-tuning)" if i == 0 else s.name.removeprefix("sim_")) for i, s in enumerate(specs)}
+    titles = family.titles
+    results["models"] = {m: titles[m] for m in policies}
+    datasets = {s.name: ("office (fine-tuning)" if i == 0 else s.name.removeprefix("sim_")) for i, s in enumerate(specs)}
     markdown = "\n".join([
         "# Table II: offline waypoint accuracy", "",
-        offline.format_table(results, offline.TABLE_METRICS, titles, TITLES),
+        offline.format_table(results, offline.TABLE_METRICS, datasets, titles),
         "## The frames with an obstacle within 1.5 m ahead", "",
-        offline.format_table(results, offline.TABLE_METRICS, titles, TITLES, subset="obstacle_ahead"),
+        offline.format_table(results, offline.TABLE_METRICS, datasets, titles, subset="obstacle_ahead"),
         "## In the datasets' spacing units", "",
-        offline.format_table(results, offline.TABLE_METRICS, titles, TITLES, units="spacing"),
+        offline.format_table(results, offline.TABLE_METRICS, datasets, titles, units="spacing"),
     ])
     write_table(out, "table2", markdown, results)
     np.savez_compressed(out / "offline_predictions.npz",
                         **{f"{d}/{k}": v for d, arrays in predictions.items() for k, v in arrays.items()})
 
 
-def diversity_stage(out: Path, policies: dict, spec, count: int, seed: int) -> None:
+def diversity_stage(out: Path, family: Family, policies: dict, spec, count: int, seed: int) -> None:
     import jax
 
     from dcling_jax.evaluation import diversity, offline
@@ -545,11 +589,11 @@ def diversity_stage(out: Path, policies: dict, spec, count: int, seed: int) -> N
         for m, p in policies.items()
     }
     label = sequence.labels[0] * sequence.metres_per_unit
-    diversity.plot_overlay(out / "diversity.png", samples, label, TITLES,
+    diversity.plot_overlay(out / "diversity.png", samples, label, family.titles,
                            f"{count} samples per model, first {spec.name} test sequence")
     data = {m: diversity.spread(s) for m, s in samples.items()}
     lines = ["# Sample diversity", "", "| model | spread (m) | heading variance (rad^2) |", "|---|---|---|"]
-    lines += [f"| {TITLES[m]} | {v['spread_m']:.3f} | {v['heading_variance_rad2']:.4f} |" for m, v in data.items()]
+    lines += [f"| {family.titles[m]} | {v['spread_m']:.3f} | {v['heading_variance_rad2']:.4f} |" for m, v in data.items()]
     note = (f"{count} samples for one shared observation and goal (the first {spec.name} test "
             "sequence); spread = mean over waypoints of the RMS distance to the mean waypoint.")
     lines += ["", note]

@@ -155,7 +155,7 @@ class _Adapter(nn.Module):
 
 def test_init_draws_only_the_unreplaced_leaves_and_draws_them_as_the_full_initialisation():
     """`Method.init` compiles only the leaves nothing replaces; they equal the full initialisation's bitwise."""
-    method = Method("toy", _Adapter, ((r".*", "trainable"),), needs_depth=False, nomad_prefix=("nomad",),
+    method = Method("toy", _Adapter, ((r".*", "trainable"),), needs_depth=False, base_prefix=("nomad",),
                     copies=(("copy",),))
     key = jax.random.key(4, impl="rbg")
     full = jax.device_get(jax.jit(_Adapter(TINY).init)(key, *example_inputs(TINY))["params"])

@@ -26,6 +26,22 @@ def test_every_scale_file_reads(reproduce, scale):
     assert (ROOT / "experiments" / "configs" / read.pretrain.config).is_file()
 
 
+@pytest.mark.parametrize("scale", ["smoke", "small", "full"])
+@pytest.mark.parametrize("model", ["nomad", "vint", "gnm"])
+def test_every_scale_configures_every_models_methods_alike(reproduce, scale, model):
+    from dcling_jax.models.config import model_type
+
+    _, read = reproduce.load_scale(ROOT / "experiments" / "scales" / f"reproduce_{scale}.yaml")
+    family, overrides = reproduce.FAMILIES[model], read.models.get(model, ())
+    datasets = {"d": {"data_folder": "d", "train": "d/train", "test": "d/test", "metric_waypoint_spacing": 0.15}}
+    pretrain = reproduce.train_config(read.pretrain, family.finetune[0], "pretrain", datasets, Path("dc.yaml"), overrides)
+    finetune = [reproduce.train_config(read.finetune, m, m, datasets, Path("dc.yaml"), overrides) for m in family.finetune]
+    assert model_type(pretrain.model) == model and all(cfg.model == pretrain.model for cfg in finetune)
+    assert pretrain.alpha == (1e-4 if model == "nomad" else 0.5) and (pretrain.dist_head_init is None or model == "nomad")
+    protocols = [{k: v for k, v in cfg.to_dict().items() if k not in ("method", "run_name")} for cfg in finetune]
+    assert all(p == protocols[0] for p in protocols)  # one protocol: the methods differ in nothing else
+
+
 def test_a_misspelt_scale_key_names_the_file_and_the_closest_key(reproduce, tmp_path):
     text = (ROOT / "experiments" / "scales" / "reproduce_smoke.yaml").read_text()
     path = tmp_path / "scale.yaml"
@@ -50,7 +66,8 @@ def test_table_has_reference_rows_intervals_and_marks_models_no_better_than_the_
     _summary(tmp_path, "reference", "route", "single_obstacle", 2, 10, [1] * 8 + [0, 0])
     _summary(tmp_path, "ground_truth", "dcling", "single_obstacle", 8, 10, [0] * 8 + [1, 2])
     _summary(tmp_path, "ground_truth", "dcling_rgb", "single_obstacle", 2, 10, [3] * 10)
-    reproduce.closed_loop_table(tmp_path, "t", "T", "ground_truth", ("dcling_rgb", "dcling", "nomad"), columns, 10)
+    reproduce.closed_loop_table(tmp_path, "t", "T", "ground_truth", ("dcling_rgb", "dcling", "nomad"), columns, 10,
+                                reproduce.FAMILIES["nomad"].titles)
     lines = (tmp_path / "t.md").read_text().splitlines()
     rows = {line.split(" | ")[0].lstrip("| "): line for line in lines if line.startswith("| ") and "---" not in line}
     assert list(rows)[1:] == ["expert (upper bound)", "along the mapped route (lower bound)", "D-CLING (RGB only)",
@@ -66,7 +83,7 @@ def test_paired_table_differences_are_per_sequence_and_per_trial(reproduce, tmp_
     labels = np.zeros((n, 8, 2), np.float32)
     arrays = {"sim_office/labels_m": labels, "sim_office/subset/obstacle_ahead": np.array([True, True, False, False])}
     errors = {"nomad": [0.3, 0.1, 0.2, 0.2], "nomad_ft": [0.1, 0.1, 0.2, 0.2], "straight": [0.5, 0.5, 0.0, 0.0]}
-    for m in reproduce.MODELS + ("straight",):
+    for m in reproduce.FAMILIES["nomad"].models + ("straight",):
         offsets = np.asarray(errors.get(m, [0.2] * n), np.float32)
         arrays[f"sim_office/{m}"] = np.broadcast_to(np.stack([offsets, 0 * offsets], -1)[:, None, None, :], (n, 1, 8, 2))
     np.savez(tmp_path / "offline_predictions.npz", **arrays)
@@ -74,7 +91,7 @@ def test_paired_table_differences_are_per_sequence_and_per_trial(reproduce, tmp_
         path = tmp_path / "closed_loop" / "ground_truth" / m / "basic_obstacle_summary.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"per_trial": [{"success": bool(s), "interventions": 0} for s in successes]}))
-    reproduce.paired_tables(tmp_path, "sim_office", learned_localization=False)
+    reproduce.paired_tables(tmp_path, reproduce.FAMILIES["nomad"], "sim_office", learned_localization=False)
     data = json.loads((tmp_path / "paired.json").read_text())
     offline = data["offline_ade_m"]
     assert offline["nomad_ft - nomad"]["sim_office/all"].startswith("-0.050 [")  # (-0.2 + 0 + 0 + 0) / 4

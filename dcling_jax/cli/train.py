@@ -19,7 +19,8 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument("--config", required=True, type=Path, help="experiments/configs/<protocol>.yaml or your own")
     p.add_argument("--method", help="the method to train (the README's Methods); replaces the config's `method:`")
-    p.add_argument("--init", type=Path, help="pre-trained NoMaD: nomad.pth, a model checkpoint, or a nomad/nomad_ft run")
+    p.add_argument("--init", type=Path, help="the pre-trained model: nomad.pth, a model checkpoint (NoMaD, or ViNT / GNM from "
+                   "`dcling convert`), or a training run of the base model (nomad_ft, vint_ft, gnm_ft)")
     p.add_argument("--workdir", type=Path, help="run directory (default runs/<run_name>, or runs/<config name>_<method>)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, dotted for nested keys (repeatable)")
@@ -45,7 +46,7 @@ def run_train(args: argparse.Namespace) -> int:
     )
     config = load_config(args.config, args.overrides, args.method)
     workdir = args.workdir or Path("runs") / (config.run_name or f"{args.config.stem}_{config.method}")
-    nomad_params = load_init(args.init, config.model) if args.init else None
-    result = fit(config, workdir, nomad_params)
+    pretrained = load_init(args.init, config.model) if args.init else None
+    result = fit(config, workdir, pretrained)
     print(f"finished at step {result.step}; checkpoints in {workdir / 'checkpoints'}")
     return 0

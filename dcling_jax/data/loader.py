@@ -97,6 +97,7 @@ def make_loader(
     max_action_distance: int = 20,
     with_depth: bool = False,
     max_depth_m: float = 10.0,
+    learn_angle: bool = False,
     worker_count: int = 0,
     shard_index: int = 0,
     shard_count: int = 1,
@@ -106,14 +107,15 @@ def make_loader(
 ) -> Loader:
     """A loader over the `split` ('train' or 'test') of `specs`. num_epochs None repeats forever.
 
-    image_size is (width, height); max_depth_m is the depth that maps to 1. Raises DatasetError naming the
-    file if a split or trajectory is unreadable, or a dataset lacks depth while with_depth is set."""
+    image_size is (width, height); max_depth_m is the depth that maps to 1; learn_angle adds the heading to the
+    actions (`sampling`). Raises DatasetError naming the file if a split or trajectory is unreadable, or a dataset
+    lacks depth while with_depth is set."""
     if not specs:
         raise ValueError("make_loader needs at least one DatasetSpec")
     if not 0 <= shard_index < shard_count:
         raise ValueError(f"shard_index {shard_index} must be in [0, shard_count={shard_count})")
     config = SampleConfig(context_size, len_traj_pred, tuple(image_size), min_dist_cat, max_dist_cat,
-                          min_action_distance, max_action_distance, with_depth, max_depth_m)
+                          min_action_distance, max_action_distance, with_depth, max_depth_m, learn_angle)
     indexes = [build_index(spec, split, config) for spec in specs]
     empty = [index.spec.name for index in indexes if len(index) == 0]
     if empty:

@@ -12,11 +12,13 @@ and not negative.
 
 Actions: positions p and yaw at t, t+ws, ..., t+len_traj_pred*ws, in the robot frame at t
 (x forward = dx cos + dy sin, y left = -dx sin + dy cos), rows 1.. kept, divided by metric_waypoint_spacing * ws.
+With `learn_angle` (ViNT and GNM) each row also holds the cosine and sine of the heading change since t, as the
+public dataset's `learn_angle` gives them: (x, y, cos, sin).
 goal_pos is the same transform of the *current* trajectory's position at min(goal time, N-1), also for negatives
 (as the reference does).
 
 Sample (numpy): obs_frames uint8 (context_size+1, H, W, 3) oldest first, goal_image uint8 (H, W, 3), actions
-float32 (len_traj_pred, 2), distance int32, action_mask float32, goal_pos float32 (2,), dataset_index int32, and
+float32 (len_traj_pred, 2) (4 with `learn_angle`), distance int32, action_mask float32, goal_pos float32 (2,), dataset_index int32, and
 with depth obs_depth float32 (context_size+1, H, W): metric depth in metres / max_depth_m clipped to [0, 1];
 relative depth as stored, (value - 1) / 65534; no reading = 0 in both. Images are `images.load_frame`
 (4:3 crop + PIL bicubic), not ImageNet-normalised.
@@ -47,6 +49,7 @@ class SampleConfig:
     max_action_distance: int = 20
     with_depth: bool = False
     max_depth_m: float = 10.0
+    learn_angle: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,13 +109,17 @@ def to_local(points: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray:
 
 
 def compute_actions(traj: Trajectory, t: int, goal_time: int, len_traj_pred: int, waypoint_spacing: int,
-                    metres_per_unit: float) -> tuple[np.ndarray, np.ndarray]:
-    """Waypoint labels float32 (len_traj_pred, 2) and goal_pos float32 (2,), in units of metric_waypoint_spacing * ws
-    (`metres_per_unit`)."""
+                    metres_per_unit: float, learn_angle: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Waypoint labels float32 (len_traj_pred, 2), with `learn_angle` (len_traj_pred, 4) (the heading change's
+    cosine and sine after the position), and goal_pos float32 (2,); positions in units of metric_waypoint_spacing
+    * ws (`metres_per_unit`)."""
     times = np.arange(t, t + len_traj_pred * waypoint_spacing + 1, waypoint_spacing)
-    waypoints = to_local(traj.positions[times], traj.positions[t], traj.yaw[t])
+    waypoints = to_local(traj.positions[times], traj.positions[t], traj.yaw[t])[1:] / metres_per_unit
+    if learn_angle:
+        turn = traj.yaw[times[1:]] - traj.yaw[t]
+        waypoints = np.concatenate([waypoints, np.cos(turn)[:, None], np.sin(turn)[:, None]], axis=-1)
     goal_pos = to_local(traj.positions[min(goal_time, len(traj.positions) - 1)], traj.positions[t], traj.yaw[t])
-    return (waypoints[1:] / metres_per_unit).astype(np.float32), (goal_pos / metres_per_unit).astype(np.float32)
+    return waypoints.astype(np.float32), (goal_pos / metres_per_unit).astype(np.float32)
 
 
 def draw_goal(index: SplitIndex, row: int, rng: np.random.Generator, config: SampleConfig) -> tuple[int, int, int, bool]:
@@ -145,7 +152,8 @@ def make_sample(index: SplitIndex, row: int, rng: np.random.Generator, config: S
     folder = Path(traj.folder)
     obs = np.stack([load_frame(fmt.frame_path(folder, i), config.image_size) for i in context])
     goal_image = load_frame(fmt.frame_path(Path(index.trajectories[goal_k].folder), goal_time), config.image_size)
-    actions, goal_pos = compute_actions(traj, t, goal_time, config.len_traj_pred, ws, index.spec.metres_per_unit())
+    actions, goal_pos = compute_actions(traj, t, goal_time, config.len_traj_pred, ws, index.spec.metres_per_unit(),
+                                        config.learn_angle)
     action_mask = config.min_action_distance < distance < config.max_action_distance and not negative
     sample = {
         "obs_frames": obs,

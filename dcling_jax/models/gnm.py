@@ -17,23 +17,13 @@ is a mapping (`convert.nfm_layout`).
 
 from __future__ import annotations
 
-import dataclasses
-
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dcling_jax.models.config import RegressionModelConfig
+from dcling_jax.models.config import GNMConfig
 from dcling_jax.models.regression import RegressionModel
 from dcling_jax.nn.mobilenet import MobileNetV2Features
-
-
-@dataclasses.dataclass(frozen=True)
-class GNMConfig(RegressionModelConfig):
-    """GNM's architecture; the defaults are the public model (`train/config/gnm.yaml`)."""
-
-    obs_encoding_size: int = 1024
-    goal_encoding_size: int = 1024
 
 
 def stack_frames(frames: jax.Array) -> jax.Array:

@@ -20,5 +20,9 @@ class RegressionModel(nn.Module):
         self.sow("intermediates", "action_raw", raw)
         return self.dist_predictor_0(final), regressed_actions(raw, cfg.learn_angle)
 
-    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> tuple[jax.Array, jax.Array]:
+    def __call__(self, obs_frames: jax.Array, goal_image: jax.Array, obs_depth=None, train: bool = False
+                 ) -> tuple[jax.Array, jax.Array]:
+        """`obs_depth` must be None (the model sees RGB only); it is accepted so every method shares the signature."""
+        if obs_depth is not None:
+            raise ValueError(f"{type(self).__name__} reads no depth: pass obs_depth=None")
         return self.heads(self.decode(self.encode(obs_frames, goal_image, train), train=train)[0])

@@ -30,14 +30,11 @@ import orbax.checkpoint as ocp
 
 from dcling_jax.errors import UserError, atomic_directory, check_output
 from dcling_jax.config_reader import read
-from dcling_jax.models.config import NomadConfig
-from dcling_jax.models.gnm import GNMConfig
-from dcling_jax.models.vint import ViNTConfig
+from dcling_jax.models.config import MODEL_CONFIGS, ModelConfig
 
 META_FILE = "model.json"
 PARAMS_DIR = "params"
 BUFFERS_DIR = "buffers"
-MODEL_CONFIGS = {"nomad": NomadConfig, "vint": ViNTConfig, "gnm": GNMConfig}  # model.json's `model` -> its config
 
 
 class ModelCheckpointError(UserError):
@@ -51,7 +48,7 @@ class ModelMeta:
     written before ViNT and GNM existed has none: NoMaD)."""
 
     method: str
-    config: NomadConfig | ViNTConfig | GNMConfig
+    config: ModelConfig
     action_stats: dict
     extra: dict = dataclasses.field(default_factory=dict)
     model: str = "nomad"

@@ -19,28 +19,16 @@ statistics in `batch_stats`; the converter reuses NoMaD's mapping (`convert.layo
 
 from __future__ import annotations
 
-import dataclasses
-
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dcling_jax.models.config import RegressionModelConfig
+from dcling_jax.models.config import ViNTConfig
 from dcling_jax.models.regression import RegressionModel
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.transformer import TransformerEncoder, sinusoid_table
 
 MLP_WIDTHS = (256, 128, 64, 32)  # the decoder's output_layers after the first (which keeps obs_encoding_size)
-
-
-@dataclasses.dataclass(frozen=True)
-class ViNTConfig(RegressionModelConfig):
-    """ViNT's architecture; the defaults are the public model (`train/config/vint.yaml`)."""
-
-    obs_encoding_size: int = 512
-    mha_num_attention_heads: int = 4
-    mha_num_attention_layers: int = 4
-    mha_ff_dim_factor: int = 4
 
 
 class MultiLayerDecoder(nn.Module):
@@ -91,9 +79,9 @@ class ViNT(RegressionModel):
 
     def setup(self):
         cfg = self.config
-        self.goal_encoder = EfficientNet(batch_norm=True)
+        self.goal_encoder = EfficientNet(cfg.width_mult, cfg.depth_mult, batch_norm=True)
         self.compress_goal_enc = nn.Dense(cfg.obs_encoding_size)
-        self.obs_encoder = EfficientNet(batch_norm=True)
+        self.obs_encoder = EfficientNet(cfg.width_mult, cfg.depth_mult, batch_norm=True)
         self.compress_obs_enc = nn.Dense(cfg.obs_encoding_size)
         self.decoder = MultiLayerDecoder(cfg)
         self.dist_predictor_0 = nn.Dense(1)

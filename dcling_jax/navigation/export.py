@@ -17,6 +17,8 @@ Signature of the exported function (T = context_size + 1 frames, H x W = the mod
              distances    float32 (G,)          predicted temporal distance to each goal, in frames
 
 The same inputs and key give the same outputs as `Policy.sample` with `jax.random.wrap_key_data(key_data)`.
+ViNT and GNM: len_traj_pred (5) waypoints, the regressed trajectory S times; they always see the goal, so
+goal_mask has no effect (`Policy.sample` refuses a masked goal).
 
 File: `MAGIC` (one line naming the format) followed by `Exported.serialize()`; files written before the header
 existed (the bare serialisation) still load. The header is how `dcling export --force` recognises a file it may

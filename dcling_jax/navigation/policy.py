@@ -2,8 +2,9 @@
 
 `Policy.from_checkpoint(dir)` reads any checkpoint this project writes through `dcling_jax.weights`: a model
 checkpoint (`models/store.py`, e.g. from `dcling convert`) or a training work directory (the newest step; the
-EMA weights merged with the frozen ones). The method registry (`methods.py`) supplies the model, so NoMaD, D-CLING and the baselines all
-run through the same code.
+EMA weights merged with the frozen ones). The method registry (`methods.py`) supplies the model, so NoMaD, ViNT,
+GNM, D-CLING and the baselines all run through the same code. `params` are the method's weights
+(`Method.weights`: NoMaD's parameter tree; ViNT's and GNM's with their BatchNorm statistics).
 
 Inputs (all numpy or jax arrays):
 - obs_frames: uint8 (T, H, W, 3) RGB, T = context_size + 1, oldest first;
@@ -17,7 +18,9 @@ aspect crop; depth nearest-neighbour). ImageNet normalisation runs on the device
 Outputs: waypoints float32 (G, S, 8, 2) in spacing units (`actions.get_action` of the sampled normalised
 deltas; multiply by `actions.deployment_metres_per_unit()` for metres on the robot), S samples per goal; distances
 float32 (G,) predicted temporal distance to each goal in frames. A context is the model's opaque pytree with a
-leading goal axis ((G, 256) for NoMaD, {"rgb", "depth"} for D-CLING).
+leading goal axis ((G, 256) for NoMaD, {"rgb", "depth"} for D-CLING). ViNT and GNM regress one trajectory of
+len_traj_pred (5) waypoints per goal: each of the S "samples" is that trajectory, no goal may be masked (they
+have no exploration mode), and `sampling_noise` / `rollout` (the diffusion's parity path) are NoMaD's only.
 
 Every entry point is one `jax.jit` function over `dcling_jax.sampler` (the one sampler, which offline evaluation
 and validation during training call too), compiled once per input shape: all goals and samples go in one batch
@@ -36,7 +39,7 @@ from dcling_jax import sampler
 from dcling_jax.actions import ActionStats
 from dcling_jax.data.images import resize, resize_depth
 from dcling_jax.methods import Method, get_method
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.config import ModelConfig
 from dcling_jax.weights import DEFAULT_MAX_DEPTH_M, read_checkpoint
 
 
@@ -49,7 +52,7 @@ class Policy:
     def __init__(
         self,
         method: Method,
-        config: NomadConfig,
+        config: ModelConfig,
         params: dict,
         action_stats: ActionStats,
         max_depth_m: float = DEFAULT_MAX_DEPTH_M,
@@ -85,11 +88,12 @@ class Policy:
         compiled call. Exploration: goal_mask all 1 (the goal images are then ignored).
         -> (waypoints (G, num_samples, 8, 2), distances (G,))."""
         obs, goals, depth = self._prepare(obs_frames, goal_images, obs_depth)
-        mask = _check_mask(goal_mask, len(goals))
+        mask = self._check_mask(goal_mask, len(goals))
         return _sample_jit(self.params, obs, goals, mask, depth, key, num_samples=num_samples, **self._static)
 
     def sampling_noise(self, key: jax.Array, num_goals: int, num_samples: int) -> tuple[jax.Array, jax.Array]:
         """The (init_noise (G, S, 8, 2), step_noises (steps, G, S, 8, 2)) that `sample` draws from `key`."""
+        self._check_diffusion()
         return sampler.draw_noise(key, self.config, num_goals, num_samples)
 
     def rollout(self, obs, goals, goal_mask, init_noise, step_noises, obs_depth=None) -> dict:
@@ -99,7 +103,8 @@ class Policy:
         init_noise (G, S, 8, 2) and step_noises (num_diffusion_iters, G, S, 8, 2) standard normal.
         -> dict: context, distances (G,), noise_pred / pred_x0 / trajectory (steps, G, S, 8, 2),
         naction (G, S, 8, 2) normalised deltas, waypoints (G, S, 8, 2) spacing units."""
-        mask = _check_mask(goal_mask, len(goals))
+        self._check_diffusion()
+        mask = self._check_mask(goal_mask, len(goals))
         depth = None if obs_depth is None else jnp.asarray(obs_depth, jnp.float32)
         self._check_depth(depth)
         args = (self.params, jnp.asarray(obs), jnp.asarray(goals), mask, depth, init_noise, step_noises)
@@ -143,18 +148,24 @@ class Policy:
             images = np.stack([resize(image, (w, h), center_crop=False) for image in images])
         return images
 
+    def _check_mask(self, goal_mask, num_goals: int) -> jax.Array:
+        mask = jnp.asarray(goal_mask).astype(jnp.int32).reshape(-1)
+        if mask.shape != (num_goals,):
+            raise ValueError(f"goal_mask must have one entry per goal ({num_goals}), got shape {np.shape(goal_mask)}")
+        if self.method.regresses and np.any(np.asarray(mask)):
+            raise ValueError(f"method {self.method.name} always sees its goal (ViNT and GNM have no exploration mode): "
+                             "pass goal_mask all 0")
+        return mask
+
+    def _check_diffusion(self) -> None:
+        if self.method.regresses:
+            raise ValueError(f"method {self.method.name} regresses its actions: it has no diffusion noise or rollout")
+
     def _check_depth(self, depth) -> None:
         if self.needs_depth and depth is None:
             raise ValueError(f"method {self.method.name} reads depth: pass obs_depth (T, H, W) in [0, 1]")
         if not self.needs_depth and depth is not None:
             raise ValueError(f"method {self.method.name} reads no depth: pass obs_depth=None")
-
-
-def _check_mask(goal_mask, num_goals: int) -> jax.Array:
-    mask = jnp.asarray(goal_mask).astype(jnp.int32).reshape(-1)
-    if mask.shape != (num_goals,):
-        raise ValueError(f"goal_mask must have one entry per goal ({num_goals}), got shape {np.shape(goal_mask)}")
-    return mask
 
 
 # ---- traced functions over `sampler`: (method, config, stats) are static ------------------------------------

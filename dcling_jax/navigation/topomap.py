@@ -27,10 +27,12 @@ The policy interface (`dcling_jax.navigation.policy.Policy` provides it):
 - `encode_goals(obs_frames=uint8 (T, H, W, 3), obs_depth=float32 (T, H, W) in [0, 1] or None,
   goal_images=uint8 (G, H, W, 3)) -> (context, distances (G,))`, the context an opaque pytree whose every
   leaf has a leading goal axis G (a (G, 256) array for NoMaD, a dict of them for D-CLING);
-- `sample_actions(context, num_samples, key) -> waypoints (G, num_samples, 8, 2)` in spacing units;
+- `sample_actions(context, num_samples, key) -> waypoints (G, num_samples, L, 2)` in spacing units (L = 8 for
+  NoMaD, 5 for ViNT and GNM);
 - `sample(obs_frames, goal_images, goal_mask (G,), num_samples, key, obs_depth=None)
-  -> (waypoints (G, num_samples, 8, 2), distances (G,))`, used with the goal masked for exploration;
-- attributes `needs_depth` (bool) and `max_depth_m` (float), used by `NavigatorController`.
+  -> (waypoints (G, num_samples, L, 2), distances (G,))`, used with the goal masked for exploration;
+- attributes `needs_depth` (bool), `max_depth_m` (float) and `config.num_obs_frames` (T), used by
+  `NavigatorController`.
 """
 
 from __future__ import annotations
@@ -200,21 +202,21 @@ class NavigatorController:
 
     `reset(topomap)` takes the route's frames (each with `.rgb` uint8 (H, W, 3), `.depth_m` float32 (H, W) metres,
     `.pose`); `act(history)` takes every frame seen so far, oldest first, and returns the waypoint (2,) in metres.
-    Until `context_frames` frames have been seen it returns (0, 0) (stand still), as the reference waits for a full
-    observation queue. Depth is given to the policy as depth_m / policy.max_depth_m clipped to [0, 1]. With
+    Until `context_frames` frames (default: the policy's context + 1) have been seen it returns (0, 0) (stand
+    still), as the reference waits for a full observation queue. Depth is given to the policy as depth_m / policy.max_depth_m clipped to [0, 1]. With
     `localization="ground_truth"` the nodes' positions are their frames' poses and the robot's the last frame's.
     `last_info` holds the last tick's navigation state.
     """
 
-    def __init__(self, policy: Any, context_frames: int = 4, **navigator_kwargs):
+    def __init__(self, policy: Any, context_frames: int | None = None, **navigator_kwargs):
         self.policy = policy
-        self.context_frames = context_frames
+        self.context_frames = context_frames or policy.config.num_obs_frames
         self.navigator_kwargs = navigator_kwargs
         self.navigator: Navigator | None = None
         self.last_info: dict = {}
 
     @classmethod
-    def from_checkpoint(cls, ckpt_dir: str, context_frames: int = 4, **navigator_kwargs) -> NavigatorController:
+    def from_checkpoint(cls, ckpt_dir: str, context_frames: int | None = None, **navigator_kwargs) -> NavigatorController:
         """Load `Policy.from_checkpoint(ckpt_dir)`; navigator_kwargs go to `Navigator` on every reset."""
         from dcling_jax.navigation.policy import Policy
 

@@ -7,7 +7,7 @@ Layout of `<directory>/<step>/`, each a separate orbax item:
   full-size NoMaD) so that each checkpoint stands alone and `keep` can delete any of them. A method with
   nothing frozen (FT, EF) has no `frozen` item (orbax refuses an empty tree); it restores as `{}`.
 - `data`: the grain iterator state (one JSON file per process), when an iterator is given.
-- `metadata`: JSON with `method`, `config` (`TrainConfig.to_dict()`), `model` (the `NomadConfig`) and
+- `metadata`: JSON with `method`, `config` (`TrainConfig.to_dict()`), `model` (the architecture's config) and
   `action_stats`, enough to build a policy from the checkpoint alone (see `checkpoint_metadata`).
 
 Saves are synchronous and atomic (orbax writes `<step>.orbax-checkpoint-tmp` and renames it when complete, so
@@ -128,8 +128,9 @@ class Checkpointer:
     ) -> Restored | None:
         """Restore the newest checkpoint that restores cleanly; None if the directory holds none.
 
-        `weights_only`: the state's `ema` and the frozen tree only, as numpy arrays (what a policy or `--init`
-        reads), without the trainable copy and the optimiser's two moments: a quarter of the state's arrays.
+        `weights_only`: the state's `ema` (and `batch_stats`, where the model has BatchNorm) and the frozen tree
+        only, as numpy arrays (what a policy or `--init` reads), without the trainable copy and the optimiser's
+        two moments: a quarter of the state's arrays.
 
         `state` / `frozen`: pytrees whose structure, shapes, dtypes and shardings the restored arrays take (None:
         plain nested dicts of arrays, as saved). `data_iterator`: a fresh grain iterator whose position is set
@@ -168,11 +169,16 @@ class Checkpointer:
         return None
 
     def _restore(self, step: int, state, frozen, data_iterator, weights_only: bool = False):
-        items = {"state": ocp.args.StandardRestore(_abstract(state)), "metadata": ocp.args.JsonRestore()}
-        if weights_only:
-            ema = ocp.PyTreeCheckpointHandler().metadata(self.directory / str(step) / "state").tree["ema"]
-            as_numpy = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), ema)
-            items["state"] = ocp.args.PyTreeRestore(item={"ema": ema}, restore_args={"ema": as_numpy}, partial_restore=True)
+        absent = _empty_fields_not_saved(state, self.directory / str(step) / "state")
+        target = _abstract(state)
+        if absent:  # written before those (empty) fields existed: restore the others, keep the target's
+            target = {f.name: getattr(target, f.name) for f in dataclasses.fields(target) if f.name not in absent}
+        items = {"state": ocp.args.StandardRestore(target), "metadata": ocp.args.JsonRestore()}
+        if weights_only:  # the EMA and, for a model with BatchNorm, its statistics
+            saved = ocp.PyTreeCheckpointHandler().metadata(self.directory / str(step) / "state").tree
+            item = {k: saved[k] for k in ("ema", "batch_stats") if jax.tree.leaves(saved.get(k, {}))}
+            as_numpy = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), item)
+            items["state"] = ocp.args.PyTreeRestore(item=item, restore_args=as_numpy, partial_restore=True)
         if (self.directory / str(step) / "frozen").is_dir():
             items["frozen"] = ocp.args.StandardRestore(_abstract(frozen))
         elif jax.tree.leaves(frozen):
@@ -181,7 +187,11 @@ class Checkpointer:
             )
         if data_iterator is not None:
             items["data"] = CheckpointRestore(data_iterator)
-        return self._manager.restore(step, args=ocp.args.Composite(**items))
+        restored = self._manager.restore(step, args=ocp.args.Composite(**items))
+        if absent:
+            restored = ocp.args.Composite(**{**{k: restored[k] for k in restored.keys()},
+                                             "state": state.replace(**restored.state)})
+        return restored
 
     def _set_aside(self, damaged: list[tuple[int, str]]) -> None:
         if not damaged:
@@ -298,6 +308,16 @@ def _short_reason(err: Exception, limit: int = 300) -> str:
         text = text.split(marker)[0]
     text = f"{type(err).__name__}: {text.strip()}"
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _empty_fields_not_saved(state, state_dir: Path) -> list[str]:
+    """The fields of a dataclass `state` that hold no arrays and that the checkpoint at `state_dir` lacks (a
+    checkpoint written before they existed: the train state's `batch_stats`, {} for NoMaD)."""
+    if state is None or not dataclasses.is_dataclass(state) or not state_dir.is_dir():
+        return []
+    saved = ocp.PyTreeCheckpointHandler().metadata(state_dir).tree
+    return [f.name for f in dataclasses.fields(state)
+            if f.name not in saved and not jax.tree.leaves(getattr(state, f.name))]
 
 
 def _abstract(tree):

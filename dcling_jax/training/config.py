@@ -1,11 +1,12 @@
 """Typed training configuration, loaded from YAML whose keys follow the public NoMaD `nomad.yaml`.
 
-A config file is one mapping. Its keys are the fields of `TrainConfig` below, plus the architecture keys of
-`dcling_jax.models.config.NomadConfig` (encoding_size, context_size, down_dims, len_traj_pred, image_size,
-num_diffusion_iters, ...), which may be given at the top level as in nomad.yaml or under a nested `model:`
-mapping; both end up in `TrainConfig.model` (giving one key in both places with different values is an
-error). `model:` may instead name a preset (`MODEL_PRESETS`: nomad, small, tiny), whose keys the top-level ones
-then change. The method may be left to the command line (`load_config(..., method=)`, `dcling train --method`):
+A config file is one mapping. Its keys are the fields of `TrainConfig` below, plus the architecture keys of the
+method's model (`dcling_jax.models.config`: NoMaD's `NomadConfig`, encoding_size, context_size, down_dims,
+len_traj_pred, image_size, num_diffusion_iters, ...; ViNT's `ViNTConfig` and GNM's `GNMConfig` for the vint_* and
+gnm_* methods), which may be given at the top level as in nomad.yaml or under a nested `model:` mapping; both end
+up in `TrainConfig.model` (giving one key in both places with different values is an error). `model:` may instead
+name a preset (`MODEL_PRESETS`: nomad, small, tiny; vint, vint_tiny; gnm, gnm_tiny), whose keys the top-level
+ones then change. The method may be left to the command line (`load_config(..., method=)`, `dcling train --method`):
 one file describes a protocol at one scale, for every method. The project's one config reader
 (`dcling_jax.config_reader`) checks every value against its field's type; an unknown or misspelt key anywhere is
 an error that names the key and the closest valid one.
@@ -30,6 +31,9 @@ Units and conventions:
   reference's and as the simulator writes; without it every dataset gives its `metric_waypoint_spacing` and the
   reference's action statistics are used.
 - `dist_head_init` (`DistHeadInit`) applies only to a run that starts from random weights (no `--init`).
+- `alpha` weighs the distance loss against the action loss; a config file without it gets its model's public
+  value (`DEFAULT_ALPHA`: NoMaD 1e-4, ViNT and GNM 0.5). `goal_mask_prob` is NoMaD's (ViNT and GNM always see the
+  goal).
 - Paths are used as written; relative paths are relative to the working directory.
 """
 
@@ -43,7 +47,7 @@ from dcling_jax.actions import ActionStats
 from dcling_jax.config_reader import ConfigError, apply_override, check_choice, expect_mapping, read, read_yaml
 from dcling_jax.data.config import DatasetSpec, load_data_config, with_spacing
 from dcling_jax.methods import METHODS
-from dcling_jax.models.config import MODEL_PRESETS, NomadConfig
+from dcling_jax.models.config import MODEL_CONFIGS, MODEL_PRESETS, ModelConfig, NomadConfig, model_type
 
 OPTIMIZERS = ("adamw",)
 SCHEDULERS = ("cosine",)
@@ -66,7 +70,6 @@ NOMAD_KEYS_NOT_USED = {
     "plateau_patience": "only the cosine scheduler is supported",
     "plateau_factor": "only the cosine scheduler is supported",
     "context_type": "only temporal context (the reference's only supported type) exists",
-    "learn_angle": "waypoints are (x, y) only, as the public model (learn_angle False)",
     "goal_type": "goals are always images",
     "pairwise_test_freq": "pairwise distance tests are not part of this project",
 }
@@ -131,7 +134,7 @@ class TrainConfig:
     distance: DistCatConfig = dataclasses.field(default_factory=lambda: DistCatConfig(0, 20))
     action: DistCatConfig = dataclasses.field(default_factory=lambda: DistCatConfig(3, 20))
     max_depth_m: float = 10.0
-    model: NomadConfig = dataclasses.field(default_factory=NomadConfig)
+    model: ModelConfig = dataclasses.field(default_factory=NomadConfig)  # the method's model_type's config
     print_log_freq: int = 100
     image_log_freq: int = 1000
     num_images_log: int = 8
@@ -144,6 +147,9 @@ class TrainConfig:
 
     def __post_init__(self):
         check_choice("method", self.method, tuple(METHODS))
+        wanted = METHODS[self.method].model_type
+        if model_type(self.model) != wanted:
+            raise ConfigError(f"model: method {self.method} trains a {wanted} model, got a {type(self.model).__name__}")
         check_choice("optimizer", self.optimizer, OPTIMIZERS)
         check_choice("scheduler", self.scheduler, SCHEDULERS)
         if not self.datasets:
@@ -224,9 +230,12 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), method: str | N
     """Read a YAML config. Each override is `dotted.key=value`, the value read as YAML (`max_steps=2`). `method`
     (the command line's `--method`) sets the method, which one protocol file per scale leaves open."""
     raw = read_yaml(path)
+    presets = [o for o in overrides if o.partition("=")[0].strip() == "model"]  # `model=vint_tiny`: before routing
     try:
+        for override in presets:
+            apply_override(raw, override)
         raw = _route_model_keys(raw)
-        for override in overrides:
+        for override in (o for o in overrides if o not in presets):
             apply_override(raw, override, prefix={key: "model" for key in MODEL_KEYS})
         if method is not None:
             raw["method"] = method
@@ -243,15 +252,34 @@ def config_from_dict(values: Mapping) -> TrainConfig:
 
 
 def _read(raw: Mapping) -> TrainConfig:
+    """The config of a mapping whose architecture keys are under `model` (`_route_model_keys`), read as the
+    config of the method's model."""
     retired = {k: f"{why} (a nomad.yaml key)" for k, why in NOMAD_KEYS_NOT_USED.items()}
+    raw = dict(raw)
+    check_choice("method", str(raw.get("method")), tuple(METHODS))
+    method = METHODS[raw["method"]]
+    nomad_only = {"learn_angle": "NoMaD's waypoints are (x, y) only, as the public model (learn_angle False)"}
+    try:
+        raw["model"] = read(MODEL_CONFIGS[method.model_type], raw.get("model", {}), "model",
+                            retired=nomad_only if method.model_type == "nomad" else {})
+    except ConfigError as err:
+        presets = [name for name, preset in MODEL_PRESETS.items() if model_type(preset) == method.model_type]
+        raise ConfigError(f"{err} (method {method.name} trains a {method.model_type} model; its presets are "
+                          f"{presets})") from None
+    raw.setdefault("alpha", DEFAULT_ALPHA[method.model_type])
     return read(TrainConfig, raw, extra_keys=MODEL_KEYS, retired=retired)
+
+
+DEFAULT_ALPHA = {"nomad": 1e-4, "vint": 0.5, "gnm": 0.5}
+"""The distance loss's weight where a config gives none: each model's public config (nomad.yaml, vint.yaml, gnm.yaml)."""
 
 
 def _field_names(cls) -> list[str]:
     return [f.name for f in dataclasses.fields(cls)]
 
 
-MODEL_KEYS = tuple(k for k in _field_names(NomadConfig) if k not in _field_names(TrainConfig))
+MODEL_KEYS = tuple(dict.fromkeys(k for cls in MODEL_CONFIGS.values() for k in _field_names(cls)
+                                 if k not in _field_names(TrainConfig)))
 
 
 def _route_model_keys(raw: Mapping) -> dict:

@@ -76,12 +76,13 @@ def _init_distance_head(params: dict, prefix: tuple[str, ...], init: DistHeadIni
     return traverse_util.unflatten_dict(flat)
 
 
-def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = None) -> FitResult:
-    """Train `config.method` in `workdir`; `nomad_params` initialise it from a pre-trained NoMaD."""
+def fit(config: TrainConfig, workdir: str | Path, pretrained: dict | None = None) -> FitResult:
+    """Train `config.method` in `workdir`; `pretrained`, the base model's weights (`weights.load_init`: NoMaD's
+    parameters, ViNT's or GNM's with their BatchNorm statistics), initialise it."""
     workdir = Path(workdir)
     method = get_method(config.method)
     model_config = config.model
-    _check_workdir(workdir, config, method, nomad_params)
+    _check_workdir(workdir, config, method, pretrained)
     specs = config.dataset_specs()
     lead = jax.process_index() == 0
     for spec in specs:
@@ -101,6 +102,7 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
         max_action_distance=config.action.max_dist_cat,
         with_depth=method.needs_depth,
         max_depth_m=config.max_depth_m,
+        learn_angle=method.regresses and model_config.learn_angle,
         shard_index=jax.process_index(),
         shard_count=jax.process_count(),
     )
@@ -113,14 +115,15 @@ def fit(config: TrainConfig, workdir: str | Path, nomad_params: dict | None = No
 
     stats = config.action_stats()
     tx, lr_schedule = optimizer_from_config(config, steps_per_epoch)
-    schedule = ddpm_schedule(model_config.num_diffusion_iters)
+    schedule = None if method.regresses else ddpm_schedule(model_config.num_diffusion_iters)
+    base_params, base_stats = method.unpack(pretrained) if pretrained is not None else (None, None)
     # An RBG key: initialisation compiles about twice as fast as with threefry, and is as deterministic.
-    params = method.init(model_config, jax.random.key(config.seed, impl="rbg"), nomad_params)
-    if config.dist_head_init is not None and nomad_params is None:
-        params = _init_distance_head(params, method.nomad_prefix, config.dist_head_init)
+    params = method.init(model_config, jax.random.key(config.seed, impl="rbg"), base_params)
+    if config.dist_head_init is not None and pretrained is None:
+        params = _init_distance_head(params, method.base_prefix, config.dist_head_init)
     frozen, trainable = method.split(params)
     method.log_parameter_counts(frozen, trainable)
-    state = TrainState.create(trainable, tx, config.seed)
+    state = TrainState.create(trainable, tx, config.seed, method.init_batch_stats(model_config, base_stats))
 
     data_iter = iter(train_loader)
     wait_for_all_processes("dcling_fit_initialised")
@@ -183,16 +186,22 @@ def _config_text(config: TrainConfig) -> str:
     return yaml.safe_dump(config.to_dict(), sort_keys=False)
 
 
-def _check_workdir(workdir: Path, config: TrainConfig, method, nomad_params: dict | None) -> None:
+def _check_workdir(workdir: Path, config: TrainConfig, method, pretrained: dict | None) -> None:
     """Refuse, before any work, a run that would be a wrong experiment or overwrite another run's files: a method
-    that starts from NoMaD given none (unless it resumes), or a first start in a work directory whose config.yaml
-    is another run's (a start again of the same command, after a crash before its first checkpoint, is fine)."""
+    that starts from a pre-trained model given none (unless it resumes), a distance-head initialisation for a
+    model without NoMaD's head, or a first start in a work directory whose config.yaml is another run's (a start
+    again of the same command, after a crash before its first checkpoint, is fine)."""
+    if config.dist_head_init is not None and method.regresses:
+        raise UserError(f"dist_head_init sets NoMaD's distance head; method {method.name}'s head is one linear layer: "
+                        "remove the key")
     if saved_steps(workdir / "checkpoints"):
         return
-    if method.needs_pretrained and nomad_params is None:
+    if method.needs_pretrained and pretrained is None:
+        source = ("a nomad.pth, a converted checkpoint or a NoMaD training run" if method.model_type == "nomad" else
+                  f"a converted {method.model_type} checkpoint (`dcling convert`) or a {method.model_type} training run")
         raise UserError(
-            f"method {method.name} fine-tunes a pre-trained NoMaD ({method.description}); pass --init with a nomad.pth, "
-            "a converted checkpoint or a NoMaD training run (without it, it would freeze or fuse with random weights)"
+            f"method {method.name} fine-tunes a pre-trained model ({method.description}); pass --init with {source} "
+            "(without it, it would freeze or fuse with random weights)"
         )
     written = workdir / CONFIG_FILE
     if written.is_file() and written.read_text() != _config_text(config):
@@ -211,9 +220,15 @@ def _check_finite(metrics: dict, step: int, checkpoints: Path) -> None:
         )
 
 
+def _ema_weights(method, state: TrainState, frozen: dict) -> dict:
+    """The weights evaluation and the policy use: the EMA parameters with the frozen ones (and the BatchNorm
+    statistics)."""
+    return method.weights(method.merge(frozen, state.ema), state.batch_stats)
+
+
 def _log_images(writer, sampler, state, frozen, method, batch, local_batch, step, config) -> None:
     """Sample the whole (global) batch on every process; process 0 draws the rows it loaded itself."""
-    params = method.merge(frozen, state.ema)
+    params = _ema_weights(method, state, frozen)
     rows = len(local_batch["actions"])
     mask = jax.make_array_from_process_local_data(batch["actions"].sharding, np.zeros(rows, np.int32))
     waypoints, _ = sampler(params, batch, mask, jax.random.fold_in(jax.random.key(config.seed), step))
@@ -234,7 +249,7 @@ def _local_rows(array: jax.Array) -> np.ndarray:
 
 
 def _evaluate(writer, eval_batch, state, frozen, method, test_sets, step, config, parallel, steps_per_epoch) -> None:
-    params = method.merge(frozen, state.ema)
+    params = _ema_weights(method, state, frozen)
     key = jax.random.fold_in(jax.random.key(config.seed + 1), step)
     for spec, loader in test_sets:
         n = max(1, math.ceil(config.eval_fraction * max(loader.steps_per_epoch, 1)))

@@ -15,12 +15,19 @@ each through the same masked reduction; cosine similarity as torch's, x.y / max(
 
 Shapes: dist_pred (B, 1) frames, action_pred and action_label (B, T, P) with P = 4 (dx, dy, cos, sin; the
 positions as waypoints) or 2, dist_label (B,), action_mask (B,).
+
+`regression_loss` is the same on a loader batch for a ViNT / GNM method, in training or inference mode; the goal is
+always visible (these models have no goal masking).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+from dcling_jax.methods import Method
+from dcling_jax.models.config import ModelConfig
+from dcling_jax.training.loss import model_inputs
 
 COSINE_EPS = 1e-8
 
@@ -56,3 +63,16 @@ def regression_losses(dist_pred: jax.Array, action_pred: jax.Array, dist_label: 
         out["multi_action_orien_cos_sim"] = reduce(_cosine_similarity(flat(action_pred[..., 2:]), flat(action_label[..., 2:])))
     out["total_loss"] = alpha * 1e-2 * dist_loss + (1 - alpha) * action_loss
     return out
+
+
+def regression_loss(method: Method, config: ModelConfig, params: dict, batch_stats: dict, batch: dict, key: jax.Array,
+                    alpha: float, train: bool = True) -> tuple[jax.Array, dict]:
+    """-> (total_loss, every term of `regression_losses` with "loss" = total_loss, the predictions, and
+    "batch_stats" after the pass). `key` drives dropout and drop-connect in training."""
+    obs, goal, depth = model_inputs(batch, method)
+    rngs = {"dropout": key} if train else None
+    (dist_pred, action_pred), batch_stats = method.regress(config, params, batch_stats, obs, goal, depth, train, rngs)
+    out = regression_losses(dist_pred, action_pred, batch["distance"], batch["actions"], batch["action_mask"], alpha,
+                            config.learn_angle)
+    out.update(loss=out["total_loss"], dist_pred=dist_pred, action_pred=action_pred, batch_stats=batch_stats)
+    return out["total_loss"], out

@@ -1,11 +1,12 @@
 """Jitted train and eval steps, shared by every method.
 
-`train_step(frozen, state, batch)`: the NoMaD loss of the merged parameters, differentiated with respect to
-`state.trainable` only (the frozen tree is a separate, non-differentiated argument, so no gradient is ever
-computed for it and it comes out bitwise unchanged), one optimiser update, one EMA update. The state buffers
-are donated. The step's randomness is `state.step_key()`.
+`train_step(frozen, state, batch)`: the method's loss (NoMaD's, `loss.py`; ViNT's and GNM's, `regression_loss.py`)
+of the merged parameters, differentiated with respect to `state.trainable` only (the frozen tree is a separate,
+non-differentiated argument, so no gradient is ever computed for it and it comes out bitwise unchanged), one
+optimiser update, one EMA update, and for ViNT / GNM the BatchNorm statistics the pass updated. The state
+buffers are donated. The step's randomness is `state.step_key()`.
 
-`eval_step(frozen, ema, batch, key)`: the loss of the EMA parameters in inference mode.
+`eval_step(frozen, ema, batch_stats, batch, key)`: the loss of the EMA parameters in inference mode.
 """
 
 from __future__ import annotations
@@ -23,9 +24,13 @@ from dcling_jax.methods import Method
 from dcling_jax.models.config import NomadConfig
 from dcling_jax.training.loss import LossConfig, nomad_loss
 from dcling_jax.training.optim import ema_update
+from dcling_jax.training.regression_loss import regression_loss
 from dcling_jax.training.state import TrainState
 
-SCALARS = ("loss", "dist_loss", "diffusion_loss")
+
+def scalars(method: Method) -> tuple[str, ...]:
+    """The loss terms a step reports."""
+    return ("loss", "dist_loss", "action_loss") if method.regresses else ("loss", "dist_loss", "diffusion_loss")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,25 +50,31 @@ def make_steps(
 ) -> StepFunctions:
     """Build the jitted steps for one method and model config."""
 
-    def loss_fn(trainable, frozen, batch, key, train):
+    names = scalars(method)
+
+    def loss_fn(trainable, frozen, batch_stats, batch, key, train):
         params = method.merge(frozen, trainable)
-        return nomad_loss(method, config, params, batch, key, schedule, stats, loss_config, train)
+        if method.regresses:
+            return regression_loss(method, config, params, batch_stats, batch, key, loss_config.alpha, train)
+        loss, aux = nomad_loss(method, config, params, batch, key, schedule, stats, loss_config, train)
+        return loss, {**aux, "batch_stats": batch_stats}
 
     def train_step(frozen, state: TrainState, batch):
         grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
-        (_, aux), grads = grad_fn(state.trainable, frozen, batch, state.step_key(), True)
+        (_, aux), grads = grad_fn(state.trainable, frozen, state.batch_stats, batch, state.step_key(), True)
         updates, opt_state = tx.update(grads, state.opt_state, state.trainable)
         trainable = optax.apply_updates(state.trainable, updates)
         ema = ema_update(state.ema, trainable, state.step)
-        metrics = {k: aux[k] for k in SCALARS}
+        metrics = {k: aux[k] for k in names}
         metrics["grad_norm"] = optax.global_norm(grads)
         if lr_schedule is not None:
             metrics["lr"] = jnp.asarray(lr_schedule(state.step), jnp.float32)
-        new_state = state.replace(step=state.step + 1, trainable=trainable, ema=ema, opt_state=opt_state)
+        new_state = state.replace(step=state.step + 1, trainable=trainable, ema=ema, opt_state=opt_state,
+                                  batch_stats=aux["batch_stats"])
         return new_state, metrics
 
-    def eval_step(frozen, ema, batch, key):
-        _, aux = loss_fn(ema, frozen, batch, key, False)
-        return {k: aux[k] for k in SCALARS}
+    def eval_step(frozen, ema, batch_stats, batch, key):
+        _, aux = loss_fn(ema, frozen, batch_stats, batch, key, False)
+        return {k: aux[k] for k in names}
 
     return StepFunctions(jax.jit(train_step, donate_argnums=(1,)), jax.jit(eval_step))

@@ -10,6 +10,11 @@ Added here: `{gc,uc}_ade_m` and `{gc,uc}_fde_m`, the action-masked ADE / FDE of 
 (`evaluation.metrics`, origin excluded), and `gc_dist_constant_loss`, the MSE of the best constant prediction
 (the variance of the evaluated distance labels): the reference `gc_dist_loss` has to beat for the distance head
 to carry the goal at all.
+
+ViNT and GNM (`method.regresses`) regress one trajectory and always see the goal: `gc_action_loss` (action-masked
+MSE over the positions and, with angles, the heading pair), `gc_action_cos_sim`, `gc_ade_m`, `gc_fde_m`,
+`gc_dist_loss` and `gc_dist_constant_loss`, with the same definitions. `weights` are the method's
+(`Method.weights`: NoMaD's parameters; ViNT's and GNM's with their BatchNorm statistics).
 """
 
 from __future__ import annotations
@@ -25,25 +30,45 @@ from dcling_jax.actions import ActionStats, naction_from_waypoints
 from dcling_jax.diffusion import DDPMSchedule, add_noise
 from dcling_jax.evaluation.metrics import ade, fde
 from dcling_jax.methods import Method
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.config import ModelConfig
 from dcling_jax.training.loss import model_inputs
 
 EPS = 1e-2
 
 
-def make_sampler(method: Method, config: NomadConfig, stats: ActionStats) -> Callable:
-    """(params, batch, goal_mask, key) -> (waypoints (B, 8, 2) spacing units, context): one sample each."""
+def make_sampler(method: Method, config: ModelConfig, stats: ActionStats) -> Callable:
+    """(weights, batch, goal_mask, key) -> (waypoints (B, L, 2) spacing units, context): one sample each."""
 
-    def sample_waypoints(params, batch, goal_mask, key):
+    def sample_waypoints(weights, batch, goal_mask, key):
         obs, goal, depth = model_inputs(batch, method)
-        waypoints, _, context = sampler.sample(method, config, stats, params, obs, goal, goal_mask, depth, key, 1)
+        waypoints, _, context = sampler.sample(method, config, stats, weights, obs, goal, goal_mask, depth, key, 1)
         return waypoints[:, 0], context
 
     return sample_waypoints
 
 
-def make_eval_batch(method: Method, config: NomadConfig, schedule: DDPMSchedule, stats: ActionStats) -> Callable:
-    """A jitted (params, batch, key, metres_per_unit) -> {name: (sum, weight)} for one batch."""
+def _waypoint_errors(waypoints, labels, action_mask, metres_per_unit) -> dict:
+    """Action-masked ADE / FDE (metres) and cosine similarity of waypoints (B, L, 2) against labels: (sum, weight)."""
+    weight = jnp.sum(action_mask)
+    metres = waypoints * metres_per_unit, labels * metres_per_unit
+    return {
+        "ade_m": (jnp.sum(action_mask * ade(*metres)), weight),
+        "fde_m": (jnp.sum(action_mask * fde(*metres)), weight),
+        "action_cos_sim": (jnp.sum(action_mask * jnp.mean(_cosine(waypoints, labels), axis=1)), weight),
+    }
+
+
+def _distance_errors(dist: jax.Array, labels: jax.Array) -> dict:
+    label = labels.astype(jnp.float32)
+    b = len(label)
+    return {"gc_dist_loss": (jnp.sum(jnp.square(dist - label)), b), "dist_label": (jnp.sum(label), b),
+            "dist_label_sq": (jnp.sum(jnp.square(label)), b)}
+
+
+def make_eval_batch(method: Method, config: ModelConfig, schedule: DDPMSchedule, stats: ActionStats) -> Callable:
+    """A jitted (weights, batch, key, metres_per_unit) -> {name: (sum, weight)} for one batch."""
+    if method.regresses:
+        return jax.jit(_regression_eval_batch(method, config))
     sample_waypoints = make_sampler(method, config, stats)
 
     def eval_batch(params, batch, key, metres_per_unit):
@@ -66,24 +91,32 @@ def make_eval_batch(method: Method, config: NomadConfig, schedule: DDPMSchedule,
             eps = method.predict_noise(config, params, noisy, t, context)
             out[f"{name}_diffusion_loss"] = (jnp.sum(jnp.mean(jnp.square(eps - noise), axis=(1, 2))), b)
         action_mask = batch["action_mask"].astype(jnp.float32)
-        weight = jnp.sum(action_mask)
         for name, key_ in (("gc", k_gc), ("uc", k_uc)):
             waypoints, context = sample_waypoints(params, batch, masks[name], key_)
             mse = jnp.mean(jnp.square(waypoints - labels), axis=(1, 2))
-            cos = jnp.mean(_cosine(waypoints, labels), axis=1)
-            out[f"{name}_action_loss"] = (jnp.sum(action_mask * mse), weight)
-            out[f"{name}_action_cos_sim"] = (jnp.sum(action_mask * cos), weight)
-            metres = waypoints * metres_per_unit, labels * metres_per_unit
-            out[f"{name}_ade_m"] = (jnp.sum(action_mask * ade(*metres)), weight)
-            out[f"{name}_fde_m"] = (jnp.sum(action_mask * fde(*metres)), weight)
+            out[f"{name}_action_loss"] = (jnp.sum(action_mask * mse), jnp.sum(action_mask))
+            errors = _waypoint_errors(waypoints, labels, action_mask, metres_per_unit)
+            out.update({f"{name}_{k}": v for k, v in errors.items()})
             if name == "gc":
-                dist = method.predict_distance(config, params, context)[:, 0]
-                out["gc_dist_loss"] = (jnp.sum(jnp.square(dist - batch["distance"])), b)
-                label = batch["distance"].astype(jnp.float32)
-                out["dist_label"], out["dist_label_sq"] = (jnp.sum(label), b), (jnp.sum(jnp.square(label)), b)
+                out.update(_distance_errors(method.predict_distance(config, params, context)[:, 0], batch["distance"]))
         return out
 
     return jax.jit(eval_batch)
+
+
+def _regression_eval_batch(method: Method, config: ModelConfig) -> Callable:
+    def eval_batch(weights, batch, key, metres_per_unit):
+        obs, goal, depth = model_inputs(batch, method)
+        context = method.encode(config, weights, obs, goal, None, depth)
+        labels, action_mask = batch["actions"], batch["action_mask"].astype(jnp.float32)
+        mse = jnp.mean(jnp.square(context["actions"] - labels), axis=(1, 2))
+        out = {"gc_action_loss": (jnp.sum(action_mask * mse), jnp.sum(action_mask))}
+        errors = _waypoint_errors(context["actions"][..., :2], labels[..., :2], action_mask, metres_per_unit)
+        out.update({f"gc_{k}": v for k, v in errors.items()})
+        out.update(_distance_errors(context["distance"][:, 0], batch["distance"]))
+        return out
+
+    return eval_batch
 
 
 def _cosine(a: jax.Array, b: jax.Array) -> jax.Array:

@@ -27,3 +27,6 @@ closed_loop:
   trials: 10
   max_steps: null
   learned_localization: true
+models:  # `--model vint|gnm`: overrides added to both training configs: the model's preset, its public alpha
+  vint: [model=vint, alpha=0.5]
+  gnm: [model=gnm, alpha=0.5]

@@ -36,3 +36,7 @@ closed_loop:
   trials: 10                  # per scenario and model: success rates with 95 % Wilson intervals
   max_steps: null             # the scenario's own time limit
   learned_localization: true  # also Table I with each model's distance head localising (table1_learned)
+models:  # `--model vint|gnm`: overrides added to both training configs: the model's preset, its public alpha,
+         # and no distance-head bias initialisation (NoMaD's head only)
+  vint: [model=vint_small, dist_head_init=null, alpha=0.5]
+  gnm: [model=gnm_small, dist_head_init=null, alpha=0.5]

@@ -32,3 +32,7 @@ closed_loop:
   trials: 1
   max_steps: 6                # policy steps per trial (the references too: their rows mean nothing here)
   learned_localization: false # the second Table I (the distance head localises): small and full only
+models:  # `--model vint|gnm`: overrides added to both training configs: the model's preset, its public alpha,
+         # and no distance-head bias initialisation (NoMaD's head only)
+  vint: [model=vint_tiny, dist_head_init=null, alpha=0.5]
+  gnm: [model=gnm_tiny, dist_head_init=null, alpha=0.5]

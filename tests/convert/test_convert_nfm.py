@@ -103,12 +103,40 @@ def test_a_vint_checkpoint_that_does_not_match_names_the_keys_and_shapes(tmp_pat
     assert not (tmp_path / "ckpt").exists()
 
 
-def test_a_converted_vint_is_not_taken_for_a_nomad_policy(tmp_path):
-    from dcling_jax.errors import UserError
-    from dcling_jax.weights import read_checkpoint
+@pytest.fixture(scope="module")
+def converted_gnm(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gnm")
+    path = out / "gnm_large.pth"
+    save_public_checkpoint(path, reference_state_dict(model="gnm", bnstats=True), "gnm")
+    assert dcling(["convert", str(path), str(out / "ckpt")]) == 0
+    return out / "ckpt"
 
-    path = tmp_path / "gnm_large.pth"
-    save_public_checkpoint(path, reference_state_dict(model="gnm"), "gnm")
-    assert dcling(["convert", str(path), str(tmp_path / "ckpt")]) == 0
-    with pytest.raises(UserError, match="holds a gnm model .gnm_large.pth.; only NoMaD checkpoints run as policies"):
-        read_checkpoint(tmp_path / "ckpt")
+
+def test_a_converted_gnm_is_a_gnm_policy_and_is_refused_as_a_nomad_init(converted_gnm):
+    from dcling_jax.errors import UserError
+    from dcling_jax.models.config import NomadConfig
+    from dcling_jax.navigation.policy import Policy
+    from dcling_jax.weights import load_init
+
+    policy = Policy.from_checkpoint(converted_gnm)
+    assert policy.method.name == "gnm" and policy.method.regresses and not policy.needs_depth
+    assert set(policy.params) == {"params", "batch_stats"}
+    with pytest.raises(UserError, match="holds a 'gnm' model; this run starts from a pre-trained nomad"):
+        load_init(converted_gnm, NomadConfig())
+
+
+@pytest.mark.slow  # the full-size GNM's compilation: 30 s on 2 cores
+def test_the_converted_gnm_policy_computes_the_reference_outputs(converted_gnm):
+    import jax.numpy as jnp
+
+    from dcling_jax import sampler
+    from dcling_jax.navigation.policy import Policy
+    from tests.helpers.nfm import reference_inputs
+
+    policy = Policy.from_checkpoint(converted_gnm)
+    ref = np.load(REFERENCE / "gnm_vectors_seed0.npz")
+    obs, goal = reference_inputs(ref)
+    context, distances = sampler.encode(policy.method, policy.config, policy.params, jnp.asarray(obs), jnp.asarray(goal),
+                                        jnp.zeros(2, jnp.int32))
+    np.testing.assert_allclose(distances, ref["bnstats_out_dist_pred"][:, 0], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(context["actions"], ref["bnstats_out_action_pred"], atol=5e-6, rtol=0)

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
+from dcling_jax.models.config import GNMConfig, ViNTConfig
 from dcling_jax.models.dcling import GNMDCLING, ViNTDCLING
-from dcling_jax.models.gnm import GNM, GNMConfig
-from dcling_jax.models.vint import ViNT, ViNTConfig
+from dcling_jax.models.gnm import GNM
+from dcling_jax.models.vint import ViNT
 
 # context_size 1 and small widths: the construction does not depend on them, and the programs compile faster
 MODELS = {

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from convert.nfm_layout import gnm_to_flax, state_dict_to_variables
-from dcling_jax.models.gnm import GNM, GNMConfig
+from dcling_jax.models.config import GNMConfig
+from dcling_jax.models.gnm import GNM
 from tests.conftest import REFERENCE, reference_state_dict
 from tests.helpers.nfm import loss_and_grads, reference_inputs, shape_mismatches
 

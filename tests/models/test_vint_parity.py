@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from convert.nfm_layout import state_dict_to_variables, vint_to_flax
-from dcling_jax.models.vint import ViNT, ViNTConfig
+from dcling_jax.models.config import ViNTConfig
+from dcling_jax.models.vint import ViNT
 from dcling_jax.nn.efficientnet import EfficientNet
 from dcling_jax.nn.transformer import TransformerEncoderLayer
 from tests.conftest import REFERENCE, reference_state_dict

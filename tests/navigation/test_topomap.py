@@ -1,5 +1,6 @@
 """Topomap navigation logic (the reference navigate loop) driven by a scripted fake policy."""
 
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ class ScriptedPolicy:
 
     needs_depth = True
     max_depth_m = 10.0
+    config = types.SimpleNamespace(num_obs_frames=4)
 
     def __init__(self, positions, offset=0.0):
         self.positions = list(positions)

@@ -222,3 +222,21 @@ def test_metadata_carries_config_method_model_and_action_stats(tmp_path):
     assert config_from_dict(stored["config"]) == config
     with pytest.raises(CheckpointError, match="step 7"):
         read_metadata(tmp_path, step=7)
+
+
+def test_a_train_state_saved_before_it_had_batch_stats_restores_with_them_empty(tmp_path):
+    from dcling_jax.training.state import TrainState
+
+    params = _state(1)["params"]
+    state = TrainState.create(params, optax.adamw(1e-3), seed=3)
+    before = {k: v for k, v in state.to_dict().items() if k != "batch_stats"}  # the state as saved until now
+    with Checkpointer(tmp_path, 1, 1, {}) as ckpt:
+        ckpt.save(2, before, {})
+    fresh = TrainState.create(jax.tree.map(jnp.zeros_like, params), optax.adamw(1e-3), seed=0)
+    with Checkpointer(tmp_path, 1, 1, {}) as ckpt:
+        restored = ckpt.restore_latest(fresh, {})
+    assert isinstance(restored.state, TrainState) and restored.state.batch_stats == {}
+    _assert_same(restored.state.to_dict(), state.to_dict())
+    with_stats = fresh.replace(batch_stats={"bn": {"mean": jnp.zeros(3)}})  # a state that needs them is not fooled
+    with Checkpointer(tmp_path, 1, 1, {}) as ckpt, pytest.raises(CheckpointError, match="can be restored"):
+        ckpt.restore_latest(with_stats, {}, set_aside=False)

@@ -38,7 +38,7 @@ def setup():
 
 def mean_eval_loss(steps, frozen, params, batch) -> float:
     keys = jax.random.split(jax.random.key(7), 4)
-    return float(np.mean([steps.eval_step(frozen, params, batch, k)["loss"] for k in keys]))
+    return float(np.mean([steps.eval_step(frozen, params, {}, batch, k)["loss"] for k in keys]))
 
 
 def test_train_step_reduces_the_loss_on_a_fixed_batch(setup):
@@ -68,9 +68,9 @@ def test_nomad_ft_step_updates_every_parameter(setup):
 
 def test_eval_step_is_deterministic_given_the_key(setup):
     steps, _, frozen, trainable, batch = setup
-    first = steps.eval_step(frozen, trainable, batch, jax.random.key(11))
-    again = steps.eval_step(frozen, trainable, batch, jax.random.key(11))
-    other = steps.eval_step(frozen, trainable, batch, jax.random.key(12))
+    first = steps.eval_step(frozen, trainable, {}, batch, jax.random.key(11))
+    again = steps.eval_step(frozen, trainable, {}, batch, jax.random.key(11))
+    other = steps.eval_step(frozen, trainable, {}, batch, jax.random.key(12))
     for k in first:
         assert np.asarray(first[k]) == np.asarray(again[k]), k
     assert float(first["diffusion_loss"]) != float(other["diffusion_loss"])
@@ -90,4 +90,4 @@ def test_donated_state_is_consumed_and_repeated_calls_continue(setup):
     assert int(state.step) == 3 and np.all(np.isfinite(losses))
     with pytest.raises(ValueError, match="deleted or donated"):
         steps.train_step(frozen, old, batch)
-    assert np.isfinite(float(steps.eval_step(frozen, state.trainable, batch, jax.random.key(0))["loss"]))
+    assert np.isfinite(float(steps.eval_step(frozen, state.trainable, {}, batch, jax.random.key(0))["loss"]))

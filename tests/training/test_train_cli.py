@@ -54,7 +54,7 @@ def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_m
     params = {**saved["frozen"], **trained}
 
     nomad, _ = load_model(tiny_nomad_model)
-    prefix = "".join(f"{part}/" for part in get_method(method).nomad_prefix)
+    prefix = "".join(f"{part}/" for part in get_method(method).base_prefix)
     pretrained = {prefix + k: v for k, v in flatten(nomad).items()}
     assert pretrained.keys() <= params.keys()
     # Two AdamW steps move no weight by more than about 2 x lr; a fresh initialisation is far from the pre-trained one.
