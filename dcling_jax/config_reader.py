@@ -9,8 +9,9 @@ suggests the closest key, so the project keeps this small module.
 
 Types understood: bool, int (an integral float is accepted), float (PyYAML reads `1e-4`, without a dot, as a
 string; it is accepted), str, `X | None`, `tuple[X, ...]` and fixed tuples (from lists), `dict[str, X]`, and
-nested dataclasses (an instance of the field's dataclass, or of one in its union, is taken as it is). In a `dict[str, D]` whose dataclass D has a `name` field, each entry's key is its name
-(`datasets: {recon: {...}}` gives a DatasetSpec named recon).
+nested dataclasses (an instance of the field's dataclass, or of one in its union, is taken as it is). In a
+`dict[str, D]` whose dataclass D has a `name` field, each entry's key is its name (`datasets: {recon: {...}}`
+gives a DatasetSpec named recon).
 """
 
 from __future__ import annotations

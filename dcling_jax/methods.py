@@ -21,6 +21,8 @@ Weights. A NoMaD model's weights are its parameter tree. ViNT and GNM keep Batch
 them and `unpack` takes them apart. BatchNorm in fine-tuning, the public training's choice: every BatchNorm that
 trains normalises with batch statistics and updates its running ones (the train state carries them,
 `training/state.py`); D-CLING's frozen `rgb` runs in inference mode, so its statistics stay the pre-trained ones.
+Evaluation and policies pair them with the EMA parameters, as for NoMaD (the public ViNT / GNM training has no
+EMA; here every method has one).
 
 Entry points, applied to a method's weights: NoMaD's models have `encode` / `predict_noise` / `predict_distance`
 (see models/nomad.py), which `Method.encode` / `predict_noise` / `predict_distance` apply. ViNT and GNM regress

@@ -123,7 +123,7 @@ def load_init(path: Path, model_config: ModelConfig) -> dict:
     model = model_type(model_config)
     if path.suffix in (".pth", ".pt"):
         if model != "nomad":
-            raise UserError(f"--init {path}: convert the {model} file first (`dcling convert {path} --out DIR`) and "
+            raise UserError(f"--init {path}: convert the {model} file first (`dcling convert {path} DIR`) and "
                             "pass DIR")
         from convert.torch_nomad import load_state_dict, state_dict_to_params
 

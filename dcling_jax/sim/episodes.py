@@ -7,8 +7,9 @@ driving (0.45 m), as the public topomap keeps one image per second; at 1.0 m the
 frames = 0.45 m) is shorter than a node gap and the goal is declared about a metre early.
 
 Episode: the controller gets `reset(topomap)` and then, every 1 / RATE_HZ seconds, `act(history)` with the last
-4 frames (oldest first; the first frame repeated until 4 exist) and returns a waypoint (2,) in metres in the
-robot frame (x forward, y left). The robot follows it with `follow_waypoint` within 0.45 m/s and 1.0 rad/s,
+`context_frames` frames (the controller's attribute, CONTEXT_FRAMES = 4 without one: NoMaD's context + 1; ViNT
+and GNM see 6; oldest first, the first frame repeated until that many exist) and returns a waypoint (2,) in metres
+in the robot frame (x forward, y left). The robot follows it with `follow_waypoint` within 0.45 m/s and 1.0 rad/s,
 checked SUBSTEPS times per period. A controller may expose `last_info` (a dict, copied per step) and declare
 `last_info["reached_goal"]`, which ends the episode.
 
@@ -171,12 +172,13 @@ def run_episode(scene: Scene, controller, topomap: list[Frame], route: np.ndarra
         interventions, collisions = 0, 0
         poses, collision_pts, intervention_pts, infos = [pose.copy()], [], [], []
         history: list[Frame] = []
+        frames = getattr(controller, "context_frames", CONTEXT_FRAMES)
         goal = np.asarray(scene.goal)
         world.set_state(pose, t)
         while t < time_limit_s and (max_steps is None or steps < max_steps) and interventions < MAX_INTERVENTIONS:
             rgb, depth = world.render()
-            history = (history + [Frame(rgb, depth, pose.copy())])[-CONTEXT_FRAMES:]
-            padded = [history[0]] * (CONTEXT_FRAMES - len(history)) + history
+            history = (history + [Frame(rgb, depth, pose.copy())])[-frames:]
+            padded = [history[0]] * (frames - len(history)) + history
             waypoint = np.asarray(controller.act(padded), dtype=np.float64).reshape(2)
             info = dict(getattr(controller, "last_info", None) or {})
             infos.append(info)

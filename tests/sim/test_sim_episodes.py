@@ -104,6 +104,15 @@ def test_controller_gets_four_frames_oldest_first_and_can_declare_the_goal(tmp_p
     assert len(controller.topomap) > 3
 
 
+def test_a_controller_that_declares_six_context_frames_gets_six(tmp_path):
+    controller = _RecordingController()
+    controller.context_frames = 6  # ViNT's and GNM's context + 1 (NavigatorController takes its policy's)
+    evaluate_scenario("single_obstacle", controller, trials=1, seed=0, out_dir=tmp_path, image_size=SIZE, progress=False)
+    assert [len(h) for h in controller.histories] == [6] * 5
+    first = controller.histories[0]
+    assert all(np.array_equal(f.pose, first[0].pose) for f in first)  # one frame so far, repeated
+
+
 def test_mean_ci95():
     mean, lo, hi = mean_ci95([1, 2, 3, 4])
     assert mean == 2.5 and lo == pytest.approx(2.5 - 3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2, rel=1e-5)

@@ -36,6 +36,14 @@ def test_vint_and_gnm_methods_read_their_own_model_configs_and_presets():
         load_config(TINY_CONFIG, ["learn_angle=true"], method="nomad_ft")
 
 
+def test_a_vint_init_from_a_pth_asks_for_the_conversion_first(tmp_path):
+    from dcling_jax.errors import UserError
+    from dcling_jax.weights import load_init
+
+    with pytest.raises(UserError, match=r"convert the vint file first \(`dcling convert .*vint.pth DIR`\)"):
+        load_init(tmp_path / "vint.pth", ViNTConfig())
+
+
 def test_learn_angle_labels_hold_the_heading_change_as_cosine_and_sine():
     from dcling_jax.data.sampling import Trajectory, compute_actions
 
