@@ -35,7 +35,8 @@ the same DIR skips what is done, and an interrupted training run resumes from it
    paired: the methods' paired differences with 95 % intervals, offline per sequence (every dataset, and the
    office frames with an obstacle ahead) and in closed loop per trial.
 
-Output in DIR (default experiments/results/<scale>, for ViNT and GNM <scale>_<model>): table{1,2,3}.md and .json, paired.{md,json}, diversity.{png,md,json},
+Output in DIR (default experiments/results/<scale>, for ViNT and GNM <scale>_<model>):
+table{1,2,3}.md and .json, paired.{md,json}, diversity.{png,md,json},
 figure5_waypoints.png, offline_predictions.npz, closed_loop/<localization>/<model>/ (summaries, a top view per trial),
 runs/<name>/ (checkpoints, TensorBoard events and the run's config.yaml), configs/<name>.yaml (every training
 config as run), reproduce_config.yaml (the scale file and the arguments; a rerun with other settings into the
@@ -359,8 +360,8 @@ def _difference(a, b, digits: int) -> str:
 def paired_tables(out: Path, family: Family, office: str, learned_localization: bool) -> None:
     """paired.md / .json: the methods compared on the same sequences and the same trials. Offline, the paired
     difference of per-sequence ADE (metres; every model's first sample, the sequences of Table II), on every
-    dataset and on the office frames with an obstacle ahead, for the family's pairs and for every model against the straight
-    baseline; closed loop, the paired difference of per-trial success (trial k is the same scene for every model)
+    dataset and on the office frames with an obstacle ahead, for the family's pairs and for every model against
+    the straight baseline; closed loop, the paired difference of per-trial success (trial k is the same scene for every model)
     and of interventions on long_range. Each cell: the mean difference and its 95 % t interval; negative ADE and
     positive success favour the first model."""
     predictions = dict(np.load(out / "offline_predictions.npz"))

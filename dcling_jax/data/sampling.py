@@ -18,7 +18,8 @@ goal_pos is the same transform of the *current* trajectory's position at min(goa
 (as the reference does).
 
 Sample (numpy): obs_frames uint8 (context_size+1, H, W, 3) oldest first, goal_image uint8 (H, W, 3), actions
-float32 (len_traj_pred, 2) (4 with `learn_angle`), distance int32, action_mask float32, goal_pos float32 (2,), dataset_index int32, and
+float32 (len_traj_pred, 2) (4 with `learn_angle`), distance int32, action_mask float32, goal_pos float32 (2,),
+dataset_index int32, and
 with depth obs_depth float32 (context_size+1, H, W): metric depth in metres / max_depth_m clipped to [0, 1];
 relative depth as stored, (value - 1) / 65534; no reading = 0 in both. Images are `images.load_frame`
 (4:3 crop + PIL bicubic), not ImageNet-normalised.

@@ -203,7 +203,8 @@ class NavigatorController:
     `reset(topomap)` takes the route's frames (each with `.rgb` uint8 (H, W, 3), `.depth_m` float32 (H, W) metres,
     `.pose`); `act(history)` takes every frame seen so far, oldest first, and returns the waypoint (2,) in metres.
     Until `context_frames` frames (default: the policy's context + 1) have been seen it returns (0, 0) (stand
-    still), as the reference waits for a full observation queue. Depth is given to the policy as depth_m / policy.max_depth_m clipped to [0, 1]. With
+    still), as the reference waits for a full observation queue. Depth is given to the policy as depth_m /
+    policy.max_depth_m clipped to [0, 1]. With
     `localization="ground_truth"` the nodes' positions are their frames' poses and the robot's the last frame's.
     `last_info` holds the last tick's navigation state.
     """

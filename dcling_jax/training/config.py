@@ -6,8 +6,8 @@ len_traj_pred, image_size, num_diffusion_iters, ...; ViNT's `ViNTConfig` and GNM
 gnm_* methods), which may be given at the top level as in nomad.yaml or under a nested `model:` mapping; both end
 up in `TrainConfig.model` (giving one key in both places with different values is an error). `model:` may instead
 name a preset (`MODEL_PRESETS`: nomad, small, tiny; vint, vint_small, vint_tiny; gnm, gnm_small, gnm_tiny), whose
-keys the top-level ones then change. The method may be left to the command line (`load_config(..., method=)`, `dcling train --method`):
-one file describes a protocol at one scale, for every method. The project's one config reader
+keys the top-level ones then change. The method may be left to the command line (`load_config(..., method=)`,
+`dcling train --method`): one file describes a protocol at one scale, for every method. The project's one config reader
 (`dcling_jax.config_reader`) checks every value against its field's type; an unknown or misspelt key anywhere is
 an error that names the key and the closest valid one.
 
