@@ -31,9 +31,6 @@ def encode(method: Method, config: ModelConfig, params, obs, goals, goal_mask, o
     """-> (context with leading B, distances (B,) frames)."""
     if obs.dtype == jnp.uint8:
         obs, goals = imagenet_normalize(obs), imagenet_normalize(goals)
-    if method.regresses and obs.shape[0] != goals.shape[0]:  # one window for every goal: ViNT and GNM take B of each
-        obs = jnp.broadcast_to(obs, goals.shape[:1] + obs.shape[1:])
-        obs_depth = None if obs_depth is None else jnp.broadcast_to(obs_depth, goals.shape[:1] + obs_depth.shape[1:])
     context = method.encode(config, params, obs, goals, goal_mask, obs_depth)
     return context, method.predict_distance(config, params, context)[:, 0]
 

@@ -91,7 +91,7 @@ class ViNTEarlyFusion(nn.Module):
         tokens = self.vint.encode(obs_frames, goal_image, train)
         b, t = depth.shape[:2]
         pooled = self.depth_encoder(depth.reshape(b * t, *depth.shape[2:], 1).astype(obs_frames.dtype), train)
-        depth_tokens = self.compress_depth_enc(pooled).reshape(b, t, -1)
+        depth_tokens = jnp.broadcast_to(self.compress_depth_enc(pooled).reshape(b, t, -1), tokens[:, :t].shape)
         fused = self.fusion_proj(jnp.concatenate([tokens[:, :t], depth_tokens], axis=-1))
         tokens = jnp.concatenate([fused, tokens[:, t:]], axis=1)
         return self.vint.heads(self.vint.decode(tokens, train=train)[0])
@@ -113,5 +113,6 @@ class GNMEarlyFusion(nn.Module):
         width = self.config.obs_encoding_size
         stacked = depth.transpose(0, 2, 3, 1)  # (B, H, W, T): the frames on channels, as GNM stacks them
         depth_encoding = nn.relu(self.compress_depth_0(jnp.mean(self.depth_mobilenet(stacked, train), axis=(1, 2))))
+        depth_encoding = jnp.broadcast_to(depth_encoding, (len(z_in), width))
         fused = self.fusion_proj(jnp.concatenate([z_in[:, :width], depth_encoding], axis=-1))
         return self.gnm.heads(self.gnm.decode(jnp.concatenate([fused, z_in[:, width:]], axis=-1), train=train)[0])

@@ -59,10 +59,14 @@ class GNM(RegressionModel):
         self.action_predictor_0 = nn.Dense(cfg.len_traj_pred * cfg.num_action_params)
 
     def encode(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> jax.Array:
+        """One window against several goals (obs batch 1, goal batch G) runs the observation encoder once; the
+        goal encoder sees the window with each goal."""
+        g = goal_image.shape[0]
         obs = stack_frames(obs_frames)
         obs_pooled = jnp.mean(self.obs_mobilenet(obs, train), axis=(1, 2))
         obs_encoding = nn.relu(self.compress_observation_0(obs_pooled))
-        goal_input = jnp.concatenate([obs, goal_image], axis=-1)
+        obs_encoding = jnp.broadcast_to(obs_encoding, (g,) + obs_encoding.shape[1:])
+        goal_input = jnp.concatenate([jnp.broadcast_to(obs, (g,) + obs.shape[1:]), goal_image], axis=-1)
         goal_pooled = jnp.mean(self.goal_mobilenet(goal_input, train), axis=(1, 2))
         goal_encoding = nn.relu(self.compress_goal_2(nn.relu(self.compress_goal_0(goal_pooled))))
         z_in = jnp.concatenate([obs_encoding, goal_encoding], axis=-1)

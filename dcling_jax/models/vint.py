@@ -88,11 +88,15 @@ class ViNT(RegressionModel):
         self.action_predictor_0 = nn.Dense(cfg.len_traj_pred * cfg.num_action_params)
 
     def encode(self, obs_frames: jax.Array, goal_image: jax.Array, train: bool = False) -> jax.Array:
+        """One window against several goals (obs batch 1, goal batch G: a robot localising against its map)
+        encodes the window once and broadcasts its tokens to the G goals."""
         b, t = obs_frames.shape[:2]
-        obs_goal = jnp.concatenate([obs_frames[:, -1], goal_image], axis=-1)
-        goal_token = self.compress_goal_enc(self.goal_encoder(obs_goal, train))
+        g = goal_image.shape[0]
+        current = jnp.broadcast_to(obs_frames[:, -1], goal_image.shape)
+        goal_token = self.compress_goal_enc(self.goal_encoder(jnp.concatenate([current, goal_image], axis=-1), train))
         obs_pooled = self.obs_encoder(obs_frames.reshape(b * t, *obs_frames.shape[2:]), train)
         obs_tokens = self.compress_obs_enc(obs_pooled).reshape(b, t, -1)
+        obs_tokens = jnp.broadcast_to(obs_tokens, (g,) + obs_tokens.shape[1:])
         tokens = jnp.concatenate([obs_tokens, goal_token[:, None]], axis=1)
         self.sow("intermediates", "tokens", tokens)
         return tokens
