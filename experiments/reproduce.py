@@ -1,6 +1,7 @@
 """Reproduce the paper's experiments in simulation, from one command.
 
     python experiments/reproduce.py --scale {smoke,small,full} [--model {nomad,vint,gnm}] [--init CKPT] [--out DIR]
+                                    [--set KEY=VALUE ...]
 
 `--model` picks the navigation foundation model whose methods are compared (default NoMaD, the paper's): its
 zero-shot model and its four fine-tunings (`FAMILIES`; for ViNT: vint, vint_ft, vint_ef, vint_dcling_rgb,
@@ -132,6 +133,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--init", type=Path, help="the pre-trained model (nomad.pth, a model checkpoint or a training run "
                    "of the model's full fine-tuning); skips pre-training")
     p.add_argument("--out", type=Path, help="results folder (default experiments/results/<scale>[_<model>])")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a key of the scale file (dotted, the value read as YAML; recorded in the results' "
+                   "reproduce_config.yaml), e.g. closed_loop.learned_localization=false; repeatable")
     return p.parse_args(argv)
 
 
@@ -223,12 +227,15 @@ class Scale:
     """Per model other than NoMaD (`--model`): overrides added to both training configs (its preset, its loss)."""
 
 
-def load_scale(path: Path) -> tuple[dict, Scale]:
-    """The scale file as written (what reproduce_config.yaml records) and read, every key checked."""
-    from dcling_jax.config_reader import ConfigError, read, read_yaml
+def load_scale(path: Path, overrides: list[str] = ()) -> tuple[dict, Scale]:
+    """The scale file as written with `--set`'s overrides (what reproduce_config.yaml records) and read, every key
+    checked."""
+    from dcling_jax.config_reader import ConfigError, apply_override, read, read_yaml
 
     raw = read_yaml(path)
     try:
+        for override in overrides:
+            apply_override(raw, override)
         return raw, read(Scale, raw)
     except ConfigError as err:
         raise SystemExit(f"{path}: {err}") from None
@@ -449,7 +456,7 @@ def main(argv=None) -> int:
     family = FAMILIES[args.model]
     default_out = EXPERIMENTS / "results" / (args.scale if args.model == "nomad" else f"{args.scale}_{args.model}")
     out = (args.out or default_out).absolute()
-    raw, scale = load_scale(SCALES_DIR / f"reproduce_{args.scale}.yaml")
+    raw, scale = load_scale(SCALES_DIR / f"reproduce_{args.scale}.yaml", args.overrides)
     if args.model != "nomad" and args.model not in scale.models:
         raise SystemExit(f"reproduce_{args.scale}.yaml: `models:` has no entry for {args.model} (its preset and loss)")
     model_overrides = scale.models.get(args.model, ())

@@ -50,6 +50,16 @@ def test_a_misspelt_scale_key_names_the_file_and_the_closest_key(reproduce, tmp_
         reproduce.load_scale(path)
 
 
+def test_set_changes_a_scale_key_and_names_a_misspelt_one(reproduce):
+    path = ROOT / "experiments" / "scales" / "reproduce_small.yaml"
+    raw, read = reproduce.load_scale(path, ["closed_loop.learned_localization=false", "offline.sequences=7"])
+    assert not read.closed_loop.learned_localization and read.offline.sequences == 7
+    assert raw["closed_loop"]["learned_localization"] is False  # recorded as run
+    assert reproduce.parse_args(["--scale", "small", "--set", "a=1", "--set", "b=2"]).overrides == ["a=1", "b=2"]
+    with pytest.raises(SystemExit, match=r"unknown key 'closed_loop.learned_localisation'"):
+        reproduce.load_scale(path, ["closed_loop.learned_localisation=false"])
+
+
 def _summary(out, where, model, scenario, successes, trials, interventions):
     from dcling_jax.sim.episodes import mean_ci95, wilson_ci95
 
