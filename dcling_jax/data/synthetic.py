@@ -81,12 +81,13 @@ def write_synthetic_dataset(
 
 
 def random_batch(config, batch: int, seed: int) -> dict[str, np.ndarray]:
-    """A random training batch in the shapes the data loader gives for a `NomadConfig` (every goal and action
-    present), for tests and benchmarks: uint8 images, depth in [0, 1], cumulative actions in spacing units."""
+    """A random training batch in the shapes the data loader gives for a model config (every goal and action
+    present), for tests and benchmarks: uint8 images, depth in [0, 1], cumulative actions in spacing units (with
+    `learn_angle`, ViNT's and GNM's, followed by the cosine and sine of a heading)."""
     rng = np.random.default_rng(seed)
     w, h = config.image_size
     t = config.num_obs_frames
-    return {
+    out = {
         "obs_frames": rng.integers(0, 256, (batch, t, h, w, 3), dtype=np.uint8),
         "goal_image": rng.integers(0, 256, (batch, h, w, 3), dtype=np.uint8),
         "obs_depth": rng.uniform(0.0, 1.0, (batch, t, h, w)).astype(np.float32),
@@ -94,3 +95,7 @@ def random_batch(config, batch: int, seed: int) -> dict[str, np.ndarray]:
         "distance": rng.integers(0, 20, (batch,), dtype=np.int32),
         "action_mask": np.ones((batch,), np.float32),
     }
+    if getattr(config, "learn_angle", False):
+        heading = rng.uniform(-np.pi, np.pi, (batch, config.len_traj_pred, 1))
+        out["actions"] = np.concatenate([out["actions"], np.cos(heading), np.sin(heading)], axis=-1).astype(np.float32)
+    return out

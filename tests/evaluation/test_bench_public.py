@@ -1,5 +1,5 @@
-"""experiments/bench_public.py compares only like with like: it reads the checkout's nomad.yaml and refuses a
-public model that is not this project's default NoMaD. (The benchmark itself needs the public checkouts and their
+"""experiments/bench_public.py compares only like with like: it reads the checkout's nomad.yaml (vint.yaml,
+gnm.yaml) and refuses a public model that is not this project's default NoMaD (ViNT, GNM). (The benchmark itself needs the public checkouts and their
 packages, which the tests do not have; its figures are in BENCHMARKS.md.)"""
 
 from pathlib import Path
@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from dcling_jax.models.config import NomadConfig
+from dcling_jax.models.config import MODEL_CONFIGS
 from tests.helpers.experiments import experiment_script
 
 
@@ -17,31 +17,33 @@ def bench():
         yield module
 
 
-def fake_checkout(root: Path, **changes) -> Path:
-    """The two public config files the benchmark reads, with the public values (nomad.yaml's) and `changes`."""
-    c = NomadConfig()
-    config = {"encoding_size": c.encoding_size, "context_size": c.context_size,
-              "mha_num_attention_heads": c.mha_num_attention_heads, "mha_num_attention_layers": c.mha_num_attention_layers,
-              "mha_ff_dim_factor": c.mha_ff_dim_factor, "down_dims": list(c.down_dims), "cond_predict_scale": False,
-              "num_diffusion_iters": c.num_diffusion_iters, "len_traj_pred": c.len_traj_pred,
-              "image_size": list(c.image_size), "lr": "1e-4", "alpha": "1e-4", "goal_mask_prob": 0.5} | changes
+def fake_checkout(root: Path, model: str = "nomad", **changes) -> Path:
+    """The two public config files the benchmark reads, with the public values (<model>.yaml's) and `changes`."""
+    ours = {k: list(v) if isinstance(v, tuple) else v for k, v in MODEL_CONFIGS[model]().to_dict().items()}
+    public = {"lr": "1e-4", "alpha": "1e-4"} | {k: v for k, v in ours.items() if k not in ("width_mult", "depth_mult",
+                                                                                        "diffusion_step_embed_dim")}
     (root / "train" / "config").mkdir(parents=True)
     (root / "train" / "vint_train" / "data").mkdir(parents=True)
-    (root / "train" / "config" / "nomad.yaml").write_text(yaml.safe_dump(config))
+    (root / "train" / "config" / f"{model}.yaml").write_text(yaml.safe_dump(public | changes))
     (root / "train" / "vint_train" / "data" / "data_config.yaml").write_text(
         yaml.safe_dump({"action_stats": {"min": [-2.5, -4], "max": [5, 4]}}))
     return root
 
 
-def test_the_public_default_model_is_accepted(bench, tmp_path):
-    checkout = fake_checkout(tmp_path)
-    bench.check_same_model(str(checkout))
-    config, stats = bench.public_config(str(checkout))
-    assert config["encoding_size"] == NomadConfig().encoding_size and stats["max"] == [5, 4]
+@pytest.mark.parametrize("model", ["nomad", "vint", "gnm"])
+def test_the_public_default_model_is_accepted(bench, tmp_path, model):
+    checkout = fake_checkout(tmp_path, model)
+    bench.check_same_model(str(checkout), model)
+    config, stats = bench.public_config(str(checkout), model)
+    assert config["context_size"] == MODEL_CONFIGS[model]().context_size and stats["max"] == [5, 4]
 
 
-@pytest.mark.parametrize("changes", [{"down_dims": [64, 128]}, {"context_size": 5}, {"image_size": [85, 64]}])
-def test_another_public_model_is_refused_naming_the_key(bench, tmp_path, changes):
-    checkout = fake_checkout(tmp_path, **changes)
+@pytest.mark.parametrize("model, changes", [
+    ("nomad", {"down_dims": [64, 128]}), ("nomad", {"context_size": 5}), ("nomad", {"image_size": [85, 64]}),
+    ("vint", {"obs_encoding_size": 256}), ("vint", {"learn_angle": False}), ("gnm", {"goal_encoding_size": 512}),
+    ("gnm", {"len_traj_pred": None}),  # a key the checkout leaves empty
+])
+def test_another_public_model_is_refused_naming_the_key(bench, tmp_path, model, changes):
+    checkout = fake_checkout(tmp_path, model, **changes)
     with pytest.raises(SystemExit, match=next(iter(changes))):
-        bench.check_same_model(str(checkout))
+        bench.check_same_model(str(checkout), model)
