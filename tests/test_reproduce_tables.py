@@ -1,11 +1,12 @@
 """experiments/reproduce.py: its scale files read with every key checked; the closed-loop tables' reference
-rows, intervals, and the lower-bound mark."""
+rows, intervals, and the lower-bound mark; experiments/compare_models.py's cross-model tables."""
 
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from tests.helpers.experiments import experiment_script
 
@@ -110,3 +111,37 @@ def test_paired_table_differences_are_per_sequence_and_per_trial(reproduce, tmp_
     cells = data["closed_loop"]["ground_truth"]["dcling - nomad_ft"]
     assert cells["basic_obstacle/success"].startswith("+0.50 [") and cells["dynamic_corridor/success"] == "-"
     assert "| D-CLING (RGB-D) - NoMaD-FT |" in (tmp_path / "paired.md").read_text()
+
+
+def _fake_results(folder, model, family, ade, interventions):
+    """The parts of a results folder that compare_models.py reads: office obstacle-ahead ADE and long_range
+    interventions per method (zero-shot first, the trivial baseline last), D-CLING's paired differences."""
+    folder.mkdir()
+    (folder / "reproduce_config.yaml").write_text(yaml.safe_dump({"scale": "small"} | ({} if model == "nomad" else {"model": model})))
+    names = (family.zero_shot, *family.finetune)
+    models = {m: {"subsets": {"obstacle_ahead": {"ade": a}}} for m, a in zip((*names, "straight"), ade)}
+    (folder / "table2.json").write_text(json.dumps({"datasets": {"sim_office": {"models": models}}}))
+    table1 = {m: {"long_range": {"interventions_per_trial": {"mean": v}}} for m, v in zip((*names, "route"), interventions)}
+    (folder / "table1.json").write_text(json.dumps(table1))
+    dcling = family.finetune[3]
+    pairs = [f"{dcling} - {other}" for other in (family.finetune[0], family.finetune[1], family.zero_shot)]
+    (folder / "paired.json").write_text(json.dumps({
+        "offline_ade_m": {p: {"sim_office/obstacle_ahead": f"offline {p}"} for p in pairs},
+        "closed_loop": {"ground_truth": {p: {"long_range/interventions": f"loop {p}"} for p in pairs}}}))
+
+
+def test_the_cross_model_tables_put_each_models_rows_beside_its_own_baseline(tmp_path, capsys):
+    with experiment_script("compare_models") as compare:
+        families = compare.FAMILIES
+        _fake_results(tmp_path / "small", "nomad", families["nomad"], [0.2, 0.19, 0.15, 0.17, 0.16, 0.18], [4, 3, 2, 4, 5, 4])
+        _fake_results(tmp_path / "small_gnm", "gnm", families["gnm"], [0.1, 0.09, 0.13, 0.11, 0.08, 0.12], [5, 4, 3, 4, 3, 4])
+        compare.main([str(tmp_path / "small"), str(tmp_path / "small_gnm")])
+        out = capsys.readouterr().out
+        with pytest.raises(SystemExit):
+            compare.main([str(tmp_path)])
+    rows = [line for line in out.splitlines() if line.startswith("| NoMaD") or line.startswith("| GNM")]
+    assert rows[0] == ("| NoMaD | 0.200* | 0.190* | 0.150 | 0.170 | 0.160 | 0.180 | offline dcling - nomad_ft | "
+                       "offline dcling - nomad_ef | offline dcling - nomad |")
+    assert rows[1].startswith("| GNM | 0.100 | 0.090 | 0.130* | 0.110 | 0.080 | 0.120 | offline gnm_dcling - gnm_ft")
+    assert rows[2].startswith("| NoMaD | 4.0* | 3.0 | 2.0 | 4.0* | 5.0* | 4.0 | loop dcling - nomad_ft |")
+    assert rows[3].startswith("| GNM | 5.0* | 4.0* | 3.0 | 4.0* | 3.0 | 4.0 | loop gnm_dcling - gnm_ft |")

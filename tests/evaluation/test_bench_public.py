@@ -1,6 +1,7 @@
 """experiments/bench_public.py compares only like with like: it reads the checkout's nomad.yaml (vint.yaml,
-gnm.yaml) and refuses a public model that is not this project's default NoMaD (ViNT, GNM). (The benchmark itself needs the public checkouts and their
-packages, which the tests do not have; its figures are in BENCHMARKS.md.)"""
+gnm.yaml) and refuses a public model that is not this project's default NoMaD (ViNT, GNM). (The benchmark
+itself needs the public checkouts and their packages, which the tests do not have; its figures are in
+BENCHMARKS.md.)"""
 
 from pathlib import Path
 
