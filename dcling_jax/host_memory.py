@@ -16,7 +16,13 @@ step's CPU time was the kernel's (BENCHMARKS.md, "Host memory"). Two remedies, b
   more, so the process holds about the sum of the temporaries of the programs that alternate, not the largest
   (10.2 GiB against 6.9 GiB for a full-size fit loop with validation). It must run before JAX starts its threads.
 
-`configure_process()` does both, first thing in the `dcling` command and the experiments' scripts. Off glibc
+Compiling a large program leaves the compiler's freed memory in glibc's heap, scattered below live blocks where
+glibc does not give it back by itself: about 2 GiB after compiling NoMaD's train step, still resident when the
+program first runs and its 3.7 GiB of temporaries come on top. `trim_after_compiles()` (the default, not with the
+reuse above) hands it back (`malloc_trim`) after every compilation of at least `TRIM_AFTER_COMPILE_S`, before the
+program runs: that train step's peak resident memory 5.46 GiB instead of 6.86 GiB.
+
+`configure_process()` does all three, first thing in the `dcling` command and the experiments' scripts. Off glibc
 (macOS, musl) nothing changes.
 """
 
@@ -35,6 +41,8 @@ M_TRIM_THRESHOLD = -1
 M_MMAP_MAX = -4
 M_ARENA_MAX = -8
 _SETTINGS = ((M_ARENA_MAX, 1), (M_MMAP_MAX, 0), (M_TRIM_THRESHOLD, -1))  # -1: never trim
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # JAX's monitoring event after each XLA compilation
+TRIM_AFTER_COMPILE_S = 1.0  # shorter compilations leave too little behind to be worth a trim
 
 
 def on_glibc() -> bool:
@@ -74,8 +82,27 @@ def use_huge_pages() -> None:
         os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], environ)
 
 
+def trim_after_compiles() -> bool:
+    """After each XLA compilation of at least TRIM_AFTER_COMPILE_S seconds, give glibc's free heap pages back to the
+    system (`malloc_trim(0)`), before the compiled program first runs -> whether installed (glibc only)."""
+    if not on_glibc():
+        return False
+    import jax
+
+    trim = ctypes.CDLL(None).malloc_trim
+    trim.argtypes, trim.restype = (ctypes.c_size_t,), ctypes.c_int
+
+    def after_compile(event: str, duration_s: float, **_) -> None:
+        if event == COMPILE_EVENT and duration_s >= TRIM_AFTER_COMPILE_S:
+            trim(0)
+
+    jax.monitoring.register_event_duration_secs_listener(after_compile)
+    return True
+
+
 def configure_process() -> None:
     """What the `dcling` command and the experiments' scripts do first: huge pages (restarting the process if
-    needed), then the opt-in reuse of freed memory."""
+    needed), then the opt-in reuse of freed memory or, without it, trimming after compilations."""
     use_huge_pages()
-    reuse_freed_memory()
+    if not reuse_freed_memory():
+        trim_after_compiles()

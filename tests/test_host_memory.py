@@ -1,6 +1,7 @@
 """`host_memory`: the `dcling` process restarts itself once with glibc's huge pages (same pid, one command run);
 with `DCLING_REUSE_MEMORY=on` a compiled program's temporaries mostly reuse pages after its first call instead of
-faulting in fresh ones, and glibc's defaults stay without it. Each case is its own process (the settings are
+faulting in fresh ones, and glibc's defaults stay without it; after a long compilation the freed heap goes back to
+the system. Each case is its own process (the settings are
 process-wide); page faults are the kernel's count (`ru_minflt`)."""
 
 from __future__ import annotations
@@ -96,3 +97,46 @@ def test_the_dcling_process_restarts_once_with_huge_pages_and_keeps_its_pid():
     off = subprocess.run([sys.executable, "-c", ENTRY], env={**env, HUGE_PAGES_ENV_VAR: "off"}, capture_output=True,
                          text=True, timeout=120)
     assert off.stdout.split()[1:] == ["None"]
+
+
+# 300 MiB of freed heap below a live block (glibc cannot give it back by itself), then JAX's compile event with
+# durations below and at the threshold; resident memory (VmRSS, MiB) after each.
+TRIM_CHILD = """
+import ctypes, json
+libc = ctypes.CDLL(None)
+libc.prctl(41, 1, 0, 0, 0)  # PR_SET_THP_DISABLE
+from dcling_jax.host_memory import COMPILE_EVENT, TRIM_AFTER_COMPILE_S, trim_after_compiles
+import jax
+
+def rss_mib():
+    return next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmRSS")) / 1024
+
+installed = trim_after_compiles()
+libc.malloc.restype, libc.free.argtypes = ctypes.c_void_p, (ctypes.c_void_p,)
+blocks = [libc.malloc(8192) for _ in range(38400)]
+for block in blocks:
+    ctypes.memset(block, 1, 8192)
+for block in blocks[:-1]:
+    libc.free(block)
+rss = {"freed": rss_mib()}
+jax.monitoring.record_event_duration_secs(COMPILE_EVENT, TRIM_AFTER_COMPILE_S / 2)
+rss["short compile"] = rss_mib()
+jax.monitoring.record_event_duration_secs(COMPILE_EVENT, TRIM_AFTER_COMPILE_S)
+rss["long compile"] = rss_mib()
+seen = []
+jax.monitoring.register_event_duration_secs_listener(lambda event, duration, **_: seen.append(event))
+jax.jit(lambda x: x * 2)(1.0).block_until_ready()
+print(json.dumps({"installed": installed, "rss": rss, "compile_event_fired": COMPILE_EVENT in seen}))
+"""
+
+
+@glibc_only
+def test_the_compilers_freed_heap_goes_back_to_the_system_after_a_long_compilation():
+    done = subprocess.run([sys.executable, "-c", TRIM_CHILD], env=without_tunables(), capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    rss = out["rss"]
+    assert out["installed"] and out["compile_event_fired"], out  # JAX still names its event so
+    assert abs(rss["short compile"] - rss["freed"]) < 30, rss  # a short compilation is not worth a trim
+    assert rss["short compile"] - rss["long compile"] > 250, rss  # the 300 MiB freed below the live block
