@@ -19,8 +19,9 @@ step's CPU time was the kernel's (BENCHMARKS.md, "Host memory"). Two remedies, b
 Compiling a large program leaves the compiler's freed memory in glibc's heap, scattered below live blocks where
 glibc does not give it back by itself: about 2 GiB after compiling NoMaD's train step, still resident when the
 program first runs and its 3.7 GiB of temporaries come on top. `trim_after_compiles()` (the default, not with the
-reuse above) hands it back (`malloc_trim`) after every compilation of at least `TRIM_AFTER_COMPILE_S`, before the
-program runs: that train step's peak resident memory 5.46 GiB instead of 6.86 GiB.
+reuse above) hands the free pages back (`malloc_trim`) after every compilation of at least `TRIM_AFTER_COMPILE_S`,
+before the program runs: 1.4 GiB of them for that train step, whose peak resident memory is 5.45 GiB instead of
+6.86 GiB (BENCHMARKS.md).
 
 `configure_process()` does all three, first thing in the `dcling` command and the experiments' scripts. Off glibc
 (macOS, musl) nothing changes.
