@@ -2,8 +2,8 @@
 frozen model and of its copy and random inputs; once the zero projections move, the actions follow the copy while
 the distance stays the frozen model's (unless `depth_distance`); the frozen branch's BatchNorm statistics never
 move in training. NoMaD's D-CLING has the same property in tests/test_methods.py.
-ViNT's depth_distance and training cases are under `-m slow` (about 25 s each on 2 cores: two full-size
-EfficientNet-B0 pairs to compile); GNM's cover the same code in the default run.
+ViNT's cases are under `-m slow` (25-40 s each on 2 cores: two full-size EfficientNet-B0 pairs to compile); GNM's
+cover the same construction in the default run.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def with_zero_projections(variables: dict) -> dict:
                                          for k, v in flat.items()})
 
 
-@pytest.mark.parametrize("name", ["vint", "gnm"])
+@pytest.mark.parametrize("name", [pytest.param("vint", marks=pytest.mark.slow), "gnm"])
 def test_dcling_at_init_is_the_frozen_model_for_random_weights_and_inputs(name):
     base_apply, apply, model = forwards(name)
     config = MODELS[name][2]

@@ -1,7 +1,7 @@
 """One observation window against G goals (a robot localising against its topological map): ViNT, GNM, their
 early fusion and their D-CLING encode the window once and broadcast it, with the outputs of the window repeated
-for every goal. ViNT's D-CLING and GNM's early fusion run in the default set (each runs its base model's
-`encode`), the other four under `-m slow` (about 10 s each to compile on 2 cores)."""
+for every goal. GNM's early fusion and D-CLING run in the default set (each runs GNM's `encode`), the other four
+under `-m slow` (about 10 s each to compile on 2 cores)."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def _subjaxprs(eqn):
             yield param.jaxpr if hasattr(param.jaxpr, "eqns") else param.jaxpr.jaxpr
 
 
-@pytest.mark.parametrize("name", [name if name in ("vint_dcling", "gnm_ef") else pytest.param(name, marks=pytest.mark.slow)
+@pytest.mark.parametrize("name", [name if name in ("gnm_ef", "gnm_dcling") else pytest.param(name, marks=pytest.mark.slow)
                                   for name in sorted(MODELS)])
 def test_one_window_against_several_goals_is_encoded_once_and_gives_each_goal_the_tiled_result(name):
     config = MODEL_PRESETS[f"{name.split('_')[0]}_tiny"]
