@@ -83,11 +83,16 @@ def use_huge_pages() -> None:
         os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], environ)
 
 
+_trimming = []  # the installed listener: one per process, however often the `dcling` entry point runs in it
+
+
 def trim_after_compiles() -> bool:
     """After each XLA compilation of at least TRIM_AFTER_COMPILE_S seconds, give glibc's free heap pages back to the
     system (`malloc_trim(0)`), before the compiled program first runs -> whether installed (glibc only)."""
     if not on_glibc():
         return False
+    if _trimming:
+        return True
     import jax
 
     trim = ctypes.CDLL(None).malloc_trim
@@ -98,6 +103,7 @@ def trim_after_compiles() -> bool:
             trim(0)
 
     jax.monitoring.register_event_duration_secs_listener(after_compile)
+    _trimming.append(after_compile)
     return True
 
 
