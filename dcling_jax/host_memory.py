@@ -30,6 +30,7 @@ before the program runs: 1.4 GiB of them for that train step, whose peak residen
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import platform
 import sys
@@ -83,16 +84,12 @@ def use_huge_pages() -> None:
         os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], environ)
 
 
-_trimming = []  # the installed listener: one per process, however often the `dcling` entry point runs in it
-
-
+@functools.cache  # one listener per process, however often it is asked for
 def trim_after_compiles() -> bool:
     """After each XLA compilation of at least TRIM_AFTER_COMPILE_S seconds, give glibc's free heap pages back to the
     system (`malloc_trim(0)`), before the compiled program first runs -> whether installed (glibc only)."""
     if not on_glibc():
         return False
-    if _trimming:
-        return True
     import jax
 
     trim = ctypes.CDLL(None).malloc_trim
@@ -103,7 +100,6 @@ def trim_after_compiles() -> bool:
             trim(0)
 
     jax.monitoring.register_event_duration_secs_listener(after_compile)
-    _trimming.append(after_compile)
     return True
 
 
