@@ -139,39 +139,71 @@ def _group_stats(x3, num_groups, eps):
     return mean, lax.rsqrt(var + eps)
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def group_norm(x: jax.Array, scale: jax.Array, bias: jax.Array, num_groups: int, eps: float) -> jax.Array:
-    """GroupNorm of x (N, ..., C) over each sample's contiguous channel groups; scale, bias (C,)."""
-    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
-    mean, rstd = _group_stats(x3, num_groups, eps)
-    y = (x3 - mean[:, None]) * (rstd * scale)[:, None] + bias
-    return y.reshape(x.shape)
+def _normalize(x3, scale, bias, mean, rstd):
+    return (x3 - mean[:, None]) * (rstd * scale)[:, None] + bias
 
 
-def _group_norm_fwd(x, scale, bias, num_groups, eps):
-    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
-    mean, rstd = _group_stats(x3, num_groups, eps)
-    y = (x3 - mean[:, None]) * (rstd * scale)[:, None] + bias
-    return y.reshape(x.shape), (x, scale, mean, rstd)
-
-
-def _group_norm_bwd(num_groups, eps, residuals, dy):
-    """dx = rstd * (scale*dy - mean_g(scale*dy) - xhat * mean_g(scale*dy*xhat)), xhat = (x - mean)*rstd."""
-    x, scale, mean, rstd = residuals
-    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
-    dy3 = dy.reshape(x3.shape)
+def _group_norm_grads(x3, scale, mean, rstd, dy3, num_groups):
+    """GroupNorm's gradients from its input x3 (N, S, C) and the output's dy3 -> (dx3, dscale, dbias):
+    dx = rstd * (scale*dy - mean_g(scale*dy) - xhat * mean_g(scale*dy*xhat)), xhat = (x - mean)*rstd."""
     centred = x3 - mean[:, None]
     sum_dy = jnp.sum(dy3, axis=1)
     sum_dy_xhat = jnp.sum(dy3 * centred, axis=1) * rstd
     count = x3.shape[1] * (x3.shape[2] // num_groups)
     mean_g_dy = _per_group(sum_dy * scale, num_groups) / count
     mean_g_dy_xhat = _per_group(sum_dy_xhat * scale, num_groups) / count
-    dx = (
+    dx3 = (
         dy3 * (rstd * scale)[:, None]
         - (rstd * mean_g_dy)[:, None]
         - centred * (jnp.square(rstd) * mean_g_dy_xhat)[:, None]
     )
-    return dx.reshape(x.shape), jnp.sum(sum_dy_xhat, axis=0), jnp.sum(sum_dy, axis=0)
+    return dx3, jnp.sum(sum_dy_xhat, axis=0), jnp.sum(sum_dy, axis=0)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def group_norm(x: jax.Array, scale: jax.Array, bias: jax.Array, num_groups: int, eps: float) -> jax.Array:
+    """GroupNorm of x (N, ..., C) over each sample's contiguous channel groups; scale, bias (C,)."""
+    return _group_norm_fwd(x, scale, bias, num_groups, eps)[0]
+
+
+def _group_norm_fwd(x, scale, bias, num_groups, eps):
+    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
+    mean, rstd = _group_stats(x3, num_groups, eps)
+    return _normalize(x3, scale, bias, mean, rstd).reshape(x.shape), (x, scale, mean, rstd)
+
+
+def _group_norm_bwd(num_groups, eps, residuals, dy):
+    x, scale, mean, rstd = residuals
+    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
+    dx3, dscale, dbias = _group_norm_grads(x3, scale, mean, rstd, dy.reshape(x3.shape), num_groups)
+    return dx3.reshape(x.shape), dscale, dbias
 
 
 group_norm.defvjp(_group_norm_fwd, _group_norm_bwd)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def group_norm_silu(x: jax.Array, scale: jax.Array, bias: jax.Array, num_groups: int, eps: float) -> jax.Array:
+    """silu(group_norm(x, ...)), keeping only GroupNorm's input for the gradients: the normalised values are
+    recomputed in the backward pass instead of held from the forward (one activation-sized tensor less per
+    call; EfficientNet's activations)."""
+    return _group_norm_silu_fwd(x, scale, bias, num_groups, eps)[0]
+
+
+def _group_norm_silu_fwd(x, scale, bias, num_groups, eps):
+    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
+    mean, rstd = _group_stats(x3, num_groups, eps)
+    return jax.nn.silu(_normalize(x3, scale, bias, mean, rstd)).reshape(x.shape), (x, scale, bias, mean, rstd)
+
+
+def _group_norm_silu_bwd(num_groups, eps, residuals, dout):
+    x, scale, bias, mean, rstd = residuals
+    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
+    y = _normalize(x3, scale, bias, mean, rstd)
+    sig = jax.nn.sigmoid(y)
+    dy3 = dout.reshape(x3.shape) * sig * (1 + y * (1 - sig))
+    dx3, dscale, dbias = _group_norm_grads(x3, scale, mean, rstd, dy3, num_groups)
+    return dx3.reshape(x.shape), dscale, dbias
+
+
+group_norm_silu.defvjp(_group_norm_silu_fwd, _group_norm_silu_bwd)

@@ -90,8 +90,12 @@ def _norm(channels: int, batch_norm: bool, name: str | None = None) -> nn.Module
     return BatchNorm(BN_EPSILON, BN_MOMENTUM, name=name) if batch_norm else GroupNorm(num_groups(channels), name=name)
 
 
-def _normed(norm: nn.Module, x: jax.Array, train: bool) -> jax.Array:
-    return norm(x, train) if isinstance(norm, BatchNorm) else norm(x)
+def _normed(norm: nn.Module, x: jax.Array, train: bool, silu: bool = False) -> jax.Array:
+    """The norm's output, through SiLU when `silu` (GroupNorm applies it in its own kernel)."""
+    if isinstance(norm, BatchNorm):
+        x = norm(x, train)
+        return nn.silu(x) if silu else x
+    return norm(x, silu=silu)
 
 
 def static_same_padding(kernel_size: int, stride: int, size: int) -> tuple[int, int]:
@@ -163,10 +167,10 @@ class MBConvBlock(nn.Module):
         expanded = s.input_filters * s.expand_ratio
         if s.expand_ratio != 1:
             x = Conv2d(expanded, 1, name="expand_conv")(x)
-            x = nn.silu(_normed(_norm(expanded, self.batch_norm, "bn0"), x, train))
+            x = _normed(_norm(expanded, self.batch_norm, "bn0"), x, train, silu=True)
         pad = _pad2d(s.kernel_size, s.stride, s.reference_size)
         x = DepthwiseConv2d(s.kernel_size, s.stride, pad, name="depthwise_conv")(x)
-        x = nn.silu(_normed(_norm(expanded, self.batch_norm, "bn1"), x, train))
+        x = _normed(_norm(expanded, self.batch_norm, "bn1"), x, train, silu=True)
         squeezed = jnp.mean(x, axis=(1, 2), keepdims=True)
         squeezed = nn.silu(Conv2d(s.se_filters, 1, use_bias=True, name="se_reduce")(squeezed))
         squeezed = Conv2d(expanded, 1, use_bias=True, name="se_expand")(squeezed)
@@ -208,12 +212,12 @@ class EfficientNet(nn.Module):
 
     def extract_features(self, x: jax.Array, train: bool = False) -> jax.Array:
         """(N, H, W, C) -> (N, H', W', head width), after the head's norm and swish."""
-        x = nn.silu(_normed(self.bn0, self.conv_stem(x), train))
+        x = _normed(self.bn0, self.conv_stem(x), train, silu=True)
         self.sow("intermediates", "stem", x)
         for i, block in enumerate(self.blocks):
             x = block(x, train)
             self.sow("intermediates", f"block_{i:02d}", x)
-        return nn.silu(_normed(self.bn1, self.conv_head(x), train))
+        return _normed(self.bn1, self.conv_head(x), train, silu=True)
 
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
         pooled = jnp.mean(self.extract_features(x, train), axis=(1, 2))

@@ -96,17 +96,19 @@ class ConvTranspose1d(nn.Module):
 
 
 class GroupNorm(nn.Module):
-    """torch.nn.GroupNorm over the last axis: contiguous channel groups, affine, two-pass variance."""
+    """torch.nn.GroupNorm over the last axis: contiguous channel groups, affine, two-pass variance; `silu=True`
+    applies SiLU to the result in the same kernel (`ops.group_norm_silu`)."""
 
     num_groups: int
     epsilon: float = 1e-5
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, silu: bool = False) -> jax.Array:
         c = x.shape[-1]
         scale = self.param("scale", nn.initializers.ones, (c,))
         bias = self.param("bias", nn.initializers.zeros, (c,))
-        return ops.group_norm(x, scale, bias, self.num_groups, self.epsilon)
+        norm = ops.group_norm_silu if silu else ops.group_norm
+        return norm(x, scale, bias, self.num_groups, self.epsilon)
 
 
 class BatchNorm(nn.Module):

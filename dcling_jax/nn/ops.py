@@ -136,3 +136,12 @@ def group_norm(
     var = jnp.mean(jnp.square(g - mean), axis=(1, 3), keepdims=True)
     y = ((g - mean) * lax.rsqrt(var + eps)).reshape(x.shape)
     return y * scale + bias
+
+
+def group_norm_silu(
+    x: jax.Array, scale: jax.Array, bias: jax.Array, num_groups: int, eps: float
+) -> jax.Array:
+    """silu(group_norm(x, ...)); on the CPU one kernel that keeps only the norm's input for the gradients."""
+    if _use_cpu_kernels():
+        return cpu_kernels.group_norm_silu(x, scale, bias, num_groups, eps)
+    return jax.nn.silu(group_norm(x, scale, bias, num_groups, eps))

@@ -46,6 +46,25 @@ class Conv1dBlock(nn.Module):
         return mish(GroupNorm(self.n_groups, name="block_1")(x))
 
 
+class FiLMBias(nn.Module):
+    """The reference's cond_encoder (Mish, then Linear on [step embedding, global condition]) with its kernel
+    applied to the two parts separately: step (1 or B, ds), global_cond (B, dg) -> (B, features).
+
+    The same parameters as `nn.Dense(features)` on the concatenation and the same sum, so the reference's
+    checkpoints load unchanged; apart, the global part does not depend on the diffusion step, and under the
+    sampler's `lax.scan` XLA computes it once instead of at every step, and the step part once per step for
+    all rows (`ConditionalUnet1D` gives a scalar timestep one row)."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, step: jax.Array, global_cond: jax.Array) -> jax.Array:
+        ds = step.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (ds + global_cond.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        return mish(step) @ kernel[:ds] + (mish(global_cond) @ kernel[ds:] + bias)
+
+
 class ConditionalResidualBlock1D(nn.Module):
     """Two Conv1dBlocks with a FiLM bias from the condition between them, plus a residual path."""
 
@@ -54,9 +73,9 @@ class ConditionalResidualBlock1D(nn.Module):
     n_groups: int = 8
 
     @nn.compact
-    def __call__(self, x: jax.Array, cond: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, step: jax.Array, global_cond: jax.Array) -> jax.Array:
         h = Conv1dBlock(self.features, self.kernel_size, self.n_groups, name="blocks_0")(x)
-        h = h + nn.Dense(self.features, name="cond_encoder_1")(mish(cond))[:, None, :]
+        h = h + FiLMBias(self.features, name="cond_encoder_1")(step, global_cond)[:, None, :]
         h = Conv1dBlock(self.features, self.kernel_size, self.n_groups, name="blocks_1")(h)
         if x.shape[-1] != self.features:
             x = Conv1d(self.features, 1, name="residual_conv")(x)
@@ -106,17 +125,16 @@ class ConditionalUnet1D(nn.Module):
         return_block_outputs: bool = False,
     ):
         batch = sample.shape[0]
-        timestep = jnp.broadcast_to(jnp.asarray(timestep), (batch,))
+        timestep = jnp.asarray(timestep).reshape(-1)  # a scalar step: one row of step embedding for the batch
         step = sinusoidal_step_embedding(timestep, self.diffusion_step_embed_dim)
         step = nn.Dense(self.diffusion_step_embed_dim * 4, name="diffusion_step_encoder_1")(step)
         step = nn.Dense(self.diffusion_step_embed_dim, name="diffusion_step_encoder_3")(mish(step))
-        self.sow("intermediates", "time_emb", step)
-        cond = jnp.concatenate([step, global_cond], axis=-1)
+        self.sow("intermediates", "time_emb", jnp.broadcast_to(step, (batch, step.shape[-1])))
 
         outputs = []
 
         def residual_block(name: str, features: int, x: jax.Array) -> jax.Array:
-            x = ConditionalResidualBlock1D(features, self.kernel_size, self.n_groups, name=name)(x, cond)
+            x = ConditionalResidualBlock1D(features, self.kernel_size, self.n_groups, name=name)(x, step, global_cond)
             outputs.append(x)
             if block_residuals is not None:
                 x = x + block_residuals[len(outputs) - 1]

@@ -103,6 +103,37 @@ def test_group_norm_matches_reference(groups_and_width, spatial, offset, seed):
     assert_same(fast, ref)
 
 
+@settings(max_examples=4, deadline=None)
+@given(
+    groups_and_width=st.sampled_from([(1, 4), (2, 6), (8, 16)]),
+    spatial=st.sampled_from([(5,), (3, 4)]),
+    seed=st.integers(0, 2**16),
+)
+def test_group_norm_silu_matches_silu_of_the_reference_norm(groups_and_width, spatial, seed):
+    num_groups, channels = groups_and_width
+    x = 2.0 * normal(seed, (3, *spatial, channels)) + 0.5
+    scale, bias = normal(seed + 1, (channels,)), normal(seed + 2, (channels,))
+    fast = value_and_grads(lambda *a: cpu_kernels.group_norm_silu(*a, num_groups, 1e-5), (x, scale, bias), seed)
+    with ops.reference_kernels():
+        ref = value_and_grads(lambda *a: jax.nn.silu(ops.group_norm(*a, num_groups, 1e-5)), (x, scale, bias), seed)
+    assert_same(fast, ref)
+
+
+def test_group_norm_silu_keeps_only_the_norm_input_for_its_gradients():
+    """Its linearisation holds x and per-(sample, channel) statistics, not the normalised values (x.size each):
+    the one activation-sized residual is the input itself."""
+    x = normal(0, (2, 6, 6, 16))
+    scale, bias = jnp.ones(16), jnp.zeros(16)
+
+    def big_residuals(fn):
+        _, vjp = jax.vjp(lambda a: fn(a, scale, bias, 4, 1e-5), x)
+        return [leaf for leaf in jax.tree.leaves(vjp) if getattr(leaf, "size", 0) >= x.size]
+
+    fused = big_residuals(cpu_kernels.group_norm_silu)
+    assert len(fused) == 1 and fused[0] is x
+    assert len(big_residuals(lambda *a: jax.nn.silu(cpu_kernels.group_norm(*a)))) > 1
+
+
 def test_group_norm_statistics_follow_torch_semantics():
     """Contiguous channel groups, biased variance, eps inside the square root."""
     x = np.random.default_rng(0).normal(size=(2, 5, 6)).astype(np.float32)
