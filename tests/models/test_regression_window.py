@@ -15,6 +15,7 @@ from dcling_jax.models.dcling import GNMDCLING, ViNTDCLING
 from dcling_jax.models.early_fusion import GNMEarlyFusion, ViNTEarlyFusion
 from dcling_jax.models.gnm import GNM
 from dcling_jax.models.vint import ViNT
+from dcling_jax.nn import ops
 
 pytestmark = pytest.mark.fast_compile  # shapes and broadcasting, not numerics: XLA optimisation off
 
@@ -47,8 +48,10 @@ def random_variables(model, args) -> dict:
 
 
 def conv_rows(fn, *args) -> int:
-    """The images all the convolutions of `fn` read, summed: the vision encoders' work."""
-    return _conv_rows(jax.make_jaxpr(fn)(*args).jaxpr)
+    """The images all the convolutions of `fn` read, summed: the vision encoders' work (traced with XLA's own
+    convolutions, which the CPU kernels replace by other operations)."""
+    with ops.reference_kernels():
+        return _conv_rows(jax.make_jaxpr(fn)(*args).jaxpr)
 
 
 def _conv_rows(jaxpr) -> int:

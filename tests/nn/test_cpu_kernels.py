@@ -190,6 +190,21 @@ def test_conv1d_matches_lax_with_gradients(length, stride, padding, k):
         np.testing.assert_allclose(g, r, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize(
+    "channels, stride, padding, size",
+    [(3, 2, ((0, 1), (0, 1)), 12), (6, 2, ((1, 1), (1, 1)), 11), (18, 1, ((1, 1), (1, 1)), 6), (4, 1, ((2, 0), (0, 2)), 7)],
+)
+def test_conv2d_matches_lax_with_gradients(channels, stride, padding, size):
+    """The stems' dense convolutions (EfficientNet's asymmetric 'same' padding, GNM's stacked frames)."""
+    x = normal(channels, (2, size, size, channels))
+    kernel = normal(channels + 1, (3, 3, channels, 5))
+    fast = value_and_grads(lambda a, b: ops.conv2d(a, b, stride, padding), (x, kernel), 2)
+    ref = value_and_grads(lambda a, b: lax.conv_general_dilated(
+        a, b, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC"), precision=lax.Precision.HIGHEST
+    ), (x, kernel), 2)
+    assert_same(fast, ref)
+
+
 @pytest.mark.parametrize("length", [2, 4, 5])
 def test_conv_transpose1d_matches_lax_with_gradients(length):
     rng = np.random.default_rng(length)
