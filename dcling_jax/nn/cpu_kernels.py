@@ -186,7 +186,9 @@ group_norm.defvjp(_group_norm_fwd, _group_norm_bwd)
 def group_norm_silu(x: jax.Array, scale: jax.Array, bias: jax.Array, num_groups: int, eps: float) -> jax.Array:
     """silu(group_norm(x, ...)), keeping only GroupNorm's input for the gradients: the normalised values are
     recomputed in the backward pass instead of held from the forward (one activation-sized tensor less per
-    call; EfficientNet's activations)."""
+    call; EfficientNet's activations). The recomputation reads its inputs through an optimisation barrier:
+    without it XLA merges it with the forward's identical computation and keeps that alive instead (nomad_ft's
+    train step: 3.15 GiB of temporaries with the barrier, 3.51 without; BENCHMARKS.md)."""
     return _group_norm_silu_fwd(x, scale, bias, num_groups, eps)[0]
 
 
@@ -197,7 +199,7 @@ def _group_norm_silu_fwd(x, scale, bias, num_groups, eps):
 
 
 def _group_norm_silu_bwd(num_groups, eps, residuals, dout):
-    x, scale, bias, mean, rstd = residuals
+    x, scale, bias, mean, rstd = lax.optimization_barrier(residuals)
     x3 = x.reshape(x.shape[0], -1, x.shape[-1])
     y = _normalize(x3, scale, bias, mean, rstd)
     sig = jax.nn.sigmoid(y)

@@ -50,10 +50,10 @@ class FiLMBias(nn.Module):
     """The reference's cond_encoder (Mish, then Linear on [step embedding, global condition]) with its kernel
     applied to the two parts separately: step (1 or B, ds), global_cond (B, dg) -> (B, features).
 
-    The same parameters as `nn.Dense(features)` on the concatenation and the same sum, so the reference's
-    checkpoints load unchanged; apart, the global part does not depend on the diffusion step, and under the
-    sampler's `lax.scan` XLA computes it once instead of at every step, and the step part once per step for
-    all rows (`ConditionalUnet1D` gives a scalar timestep one row)."""
+    The parameters of `nn.Dense(features)` on the concatenation (the reference's checkpoints load unchanged) and
+    its value up to float32 rounding. Apart, the global part does not depend on the diffusion step, so under the
+    sampler's `lax.scan` XLA computes it once instead of at every step, and the step part is one row for the
+    whole batch when the timestep is a scalar (`ConditionalUnet1D`): Policy.sample 10 % faster (BENCHMARKS.md)."""
 
     features: int
 
