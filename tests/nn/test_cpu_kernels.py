@@ -134,6 +134,27 @@ def test_group_norm_silu_keeps_only_the_norm_input_for_its_gradients():
     assert len(big_residuals(lambda *a: jax.nn.silu(cpu_kernels.group_norm(*a)))) > 1
 
 
+def test_group_norm_silu_gradients_hold_one_activation_less_per_call():
+    """XLA's temporaries for the gradient of a chain of GroupNorm-SiLU-matmul layers: the composed form holds three
+    activations per layer (the norm's input, its output, the SiLU output the product reads), the kernel two. Without
+    the optimisation barrier in its backward XLA merges the recomputation with the forward and holds all three."""
+    x = normal(0, (8, 32, 32, 32))
+    weights = [normal(i, (32, 32)) / 6 for i in range(4)]
+    scale, bias = jnp.ones(32), jnp.zeros(32)
+
+    def temporaries(norm) -> float:
+        def loss(x, weights):
+            for w in weights:
+                x = norm(x, scale, bias, 4, 1e-5) @ w
+            return jnp.sum(x * x)
+
+        compiled = jax.jit(jax.grad(loss)).lower(x, weights).compile()
+        return compiled.memory_analysis().temp_size_in_bytes / x.nbytes
+
+    composed = temporaries(lambda *a: jax.nn.silu(cpu_kernels.group_norm(*a)))
+    assert temporaries(cpu_kernels.group_norm_silu) <= composed - 0.9 * len(weights)
+
+
 def test_group_norm_statistics_follow_torch_semantics():
     """Contiguous channel groups, biased variance, eps inside the square root."""
     x = np.random.default_rng(0).normal(size=(2, 5, 6)).astype(np.float32)
