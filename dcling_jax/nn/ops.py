@@ -101,7 +101,7 @@ def _conv1d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: tup
 def _conv2d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: Padding) -> jax.Array:
     """The same convolution as the kh * kw strided windows concatenated on channels and one matrix product.
 
-    The dense k x k convolutions here are the networks' stems (3 to 18 input channels): XLA's CPU convolution
+    The dense k x k convolutions here are the networks' stems (3 to 21 input channels): XLA's CPU convolution
     computes their kernel gradient, a reduction over every output pixel into k * k * Cin * Cout numbers, at a
     small fraction of the speed of the same sum as one matrix product.
     """
@@ -109,11 +109,11 @@ def _conv2d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: Pad
     x = jnp.pad(x, ((0, 0), tuple(padding[0]), tuple(padding[1]), (0, 0)))
     n, height, width, _ = x.shape
     out_h, out_w = (height - kh) // stride + 1, (width - kw) // stride + 1
-    taps = [
-        lax.slice(x, (0, i, j, 0), (n, i + stride * (out_h - 1) + 1, j + stride * (out_w - 1) + 1, cin), (1, stride, stride, 1))
-        for i in range(kh)
-        for j in range(kw)
-    ]
+    def window(i: int, j: int) -> jax.Array:  # x[:, i + stride * a, j + stride * b] for a < out_h, b < out_w
+        end = (n, i + stride * (out_h - 1) + 1, j + stride * (out_w - 1) + 1, cin)
+        return lax.slice(x, (0, i, j, 0), end, (1, stride, stride, 1))
+
+    taps = [window(i, j) for i in range(kh) for j in range(kw)]
     return pointwise(jnp.concatenate(taps, axis=-1), kernel.reshape(kh * kw * cin, cout))
 
 

@@ -213,7 +213,8 @@ def test_conv1d_matches_lax_with_gradients(length, stride, padding, k):
 
 @pytest.mark.parametrize(
     "channels, stride, padding, size",
-    [(3, 2, ((0, 1), (0, 1)), 12), (6, 2, ((1, 1), (1, 1)), 11), (18, 1, ((1, 1), (1, 1)), 6), (4, 1, ((2, 0), (0, 2)), 7)],
+    [(3, 2, ((0, 1), (0, 1)), 12), (6, 2, ((1, 1), (1, 1)), 11), (21, 2, ((1, 1), (1, 1)), 8),
+     (4, 1, ((2, 0), (0, 2)), 7)],
 )
 def test_conv2d_matches_lax_with_gradients(channels, stride, padding, size):
     """The stems' dense convolutions (EfficientNet's asymmetric 'same' padding, GNM's stacked frames)."""
