@@ -1,4 +1,5 @@
-"""Convolution and normalisation kernels for XLA's CPU backend, each with a hand-written VJP.
+"""Convolution and normalisation kernels for XLA's CPU backend, each with a hand-written VJP (the stems' dense
+convolution, a matrix product, keeps plain autodiff).
 
 XLA's CPU depthwise convolution runs as a naive grouped convolution, and the gradients it derives for
 shifted-slice code and for GroupNorm are chains of pads and scattered reductions. The kernels here
@@ -35,6 +36,22 @@ def _pad_hw(x: jax.Array, padding: Padding2D) -> jax.Array:
 
 def _output_hw(padded_hw: tuple[int, int], kernel_hw: tuple[int, int], stride: int) -> tuple[int, int]:
     return tuple((p - k) // stride + 1 for p, k in zip(padded_hw, kernel_hw))
+
+
+def conv2d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: Padding2D) -> jax.Array:
+    """Dense convolution, kernel (kh, kw, Cin, Cout), as the kh * kw strided windows concatenated on channels and
+    one matrix product (plain autodiff).
+
+    The dense k x k convolutions here are the networks' stems (3 to 21 input channels): XLA's CPU convolution
+    computes their kernel gradient, a reduction over every output pixel into k * k * Cin * Cout numbers, at a
+    small fraction of the speed of the same sum as one matrix product.
+    """
+    kh, kw, cin, cout = kernel.shape
+    xp = _pad_hw(x, padding)
+    out_h, out_w = _output_hw(xp.shape[1:3], (kh, kw), stride)
+    patches = jnp.concatenate([_window(xp, i, j, stride, out_h, out_w) for i in range(kh) for j in range(kw)], axis=-1)
+    flat = patches.reshape(-1, kh * kw * cin) @ kernel.reshape(kh * kw * cin, cout)
+    return flat.reshape(*patches.shape[:-1], cout)
 
 
 def _depthwise_forward(x, kernel, stride, padding):
@@ -193,9 +210,8 @@ def group_norm_silu(x: jax.Array, scale: jax.Array, bias: jax.Array, num_groups:
 
 
 def _group_norm_silu_fwd(x, scale, bias, num_groups, eps):
-    x3 = x.reshape(x.shape[0], -1, x.shape[-1])
-    mean, rstd = _group_stats(x3, num_groups, eps)
-    return jax.nn.silu(_normalize(x3, scale, bias, mean, rstd)).reshape(x.shape), (x, scale, bias, mean, rstd)
+    y, (_, _, mean, rstd) = _group_norm_fwd(x, scale, bias, num_groups, eps)
+    return jax.nn.silu(y), (x, scale, bias, mean, rstd)
 
 
 def _group_norm_silu_bwd(num_groups, eps, residuals, dout):

@@ -49,7 +49,7 @@ def _use_cpu_kernels() -> bool:
 def conv2d(x: jax.Array, kernel: jax.Array, stride: int, padding: Padding) -> jax.Array:
     """Dense 2-D convolution. x (N, H, W, Cin), kernel (kh, kw, Cin, Cout) -> (N, H', W', Cout)."""
     if _use_cpu_kernels():
-        return _conv2d_as_matmul(x, kernel, stride, padding)
+        return cpu_kernels.conv2d_as_matmul(x, kernel, stride, tuple(map(tuple, padding)))
     return lax.conv_general_dilated(
         x, kernel, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC")
     )
@@ -96,25 +96,6 @@ def _conv1d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: tup
     out_len = (x.shape[1] - k) // stride + 1
     taps = [lax.slice_in_dim(x, i, i + (out_len - 1) * stride + 1, stride, axis=1) for i in range(k)]
     return pointwise(jnp.concatenate(taps, axis=-1), kernel.reshape(k * cin, cout))
-
-
-def _conv2d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: Padding) -> jax.Array:
-    """The same convolution as the kh * kw strided windows concatenated on channels and one matrix product.
-
-    The dense k x k convolutions here are the networks' stems (3 to 21 input channels): XLA's CPU convolution
-    computes their kernel gradient, a reduction over every output pixel into k * k * Cin * Cout numbers, at a
-    small fraction of the speed of the same sum as one matrix product.
-    """
-    kh, kw, cin, cout = kernel.shape
-    x = jnp.pad(x, ((0, 0), tuple(padding[0]), tuple(padding[1]), (0, 0)))
-    n, height, width, _ = x.shape
-    out_h, out_w = (height - kh) // stride + 1, (width - kw) // stride + 1
-    def window(i: int, j: int) -> jax.Array:  # x[:, i + stride * a, j + stride * b] for a < out_h, b < out_w
-        end = (n, i + stride * (out_h - 1) + 1, j + stride * (out_w - 1) + 1, cin)
-        return lax.slice(x, (0, i, j, 0), end, (1, stride, stride, 1))
-
-    taps = [window(i, j) for i in range(kh) for j in range(kw)]
-    return pointwise(jnp.concatenate(taps, axis=-1), kernel.reshape(kh * kw * cin, cout))
 
 
 def conv_transpose1d(x: jax.Array, kernel: jax.Array, stride: int, padding: int) -> jax.Array:

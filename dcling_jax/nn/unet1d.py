@@ -21,7 +21,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dcling_jax.nn.layers import Conv1d, ConvTranspose1d, GroupNorm, mish
+from dcling_jax.nn.layers import DEFAULT_KERNEL_INIT, Conv1d, ConvTranspose1d, GroupNorm, mish
 
 
 def sinusoidal_step_embedding(timestep: jax.Array, dim: int) -> jax.Array:
@@ -60,7 +60,7 @@ class FiLMBias(nn.Module):
     @nn.compact
     def __call__(self, step: jax.Array, global_cond: jax.Array) -> jax.Array:
         ds = step.shape[-1]
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (ds + global_cond.shape[-1], self.features))
+        kernel = self.param("kernel", DEFAULT_KERNEL_INIT, (ds + global_cond.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         return mish(step) @ kernel[:ds] + (mish(global_cond) @ kernel[ds:] + bias)
 
