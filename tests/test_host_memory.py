@@ -21,7 +21,8 @@ from dcling_jax.host_memory import (
     on_glibc,
 )
 
-# A program with 132 MiB of temporaries, two 64 MiB running sums (glibc mmaps anything above 32 MiB by default).
+# A program with 128 MiB of temporaries, a 64 MiB matrix product and its rows reversed (glibc mmaps anything above
+# 32 MiB by default); about 0.15 s a call on 2 cores.
 CHILD = """
 import ctypes, json, resource
 ctypes.CDLL(None).prctl(41, 1, 0, 0, 0)  # PR_SET_THP_DISABLE: 4 KiB pages, whatever this kernel's THP mode
@@ -29,7 +30,7 @@ from dcling_jax.host_memory import reuse_freed_memory
 applied = reuse_freed_memory()
 import jax, jax.numpy as jnp
 x, w = jnp.ones((65536, 256)), jnp.full((256, 256), 1e-3)
-f = jax.jit(lambda x, w: jnp.cumsum(jnp.cumsum(x @ w, axis=0)[::-1], axis=0).sum())
+f = jax.jit(lambda x, w: (jnp.flip(x @ w, 0) * jnp.arange(65536.0)[:, None]).sum(0) @ w)
 faults = []
 for _ in range(24):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt

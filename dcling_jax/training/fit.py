@@ -64,7 +64,7 @@ class FitResult:
     metrics: dict
 
 
-def _init_distance_head(params: dict, prefix: tuple[str, ...], init: DistHeadInit) -> dict:
+def init_distance_head(params: dict, prefix: tuple[str, ...], init: DistHeadInit) -> dict:
     """`params` with the distance head's biases set by `init`: its hidden layers' to `hidden_bias`, the output's
     to `output_bias`."""
     flat = traverse_util.flatten_dict(params)
@@ -120,7 +120,7 @@ def fit(config: TrainConfig, workdir: str | Path, pretrained: dict | None = None
     # An RBG key: initialisation compiles about twice as fast as with threefry, and is as deterministic.
     params = method.init(model_config, jax.random.key(config.seed, impl="rbg"), base_params)
     if config.dist_head_init is not None and pretrained is None:
-        params = _init_distance_head(params, method.base_prefix, config.dist_head_init)
+        params = init_distance_head(params, method.base_prefix, config.dist_head_init)
     frozen, trainable = method.split(params)
     method.log_parameter_counts(frozen, trainable)
     state = TrainState.create(trainable, tx, config.seed, method.init_batch_stats(model_config, base_stats))

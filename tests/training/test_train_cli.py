@@ -1,5 +1,6 @@
 """`dcling train` from the command line: two steps of every method's tiny config (NoMaD with and without --init),
-the refusals before any work, and the TensorBoard events of a run with evaluation and images."""
+the distance head's biases of a run from scratch, the refusals before any work, and the TensorBoard events of a run
+with evaluation and images."""
 
 from __future__ import annotations
 
@@ -8,7 +9,10 @@ import pytest
 
 from dcling_jax.methods import get_method
 from dcling_jax.models.store import load_model
+from dcling_jax.training.config import DistHeadInit
+from dcling_jax.training.fit import init_distance_head
 from dcling_jax.training.events import read_events
+from tests.helpers.tiny import TINY
 from tests.helpers.train_runs import (
     QUIET,
     checkpoint_steps,
@@ -26,11 +30,11 @@ TWO_STEPS = ("max_steps=2", "dist_head_init.hidden_bias=3.0", "dist_head_init.ou
 LR = 1e-3  # the tiny configs' lr
 
 
-# Each case compiles its method's train step, or traces it again (30-70 s on 2 cores). The default run keeps NoMaD
-# from scratch (as in pre-training) and D-CLING with --init; the other cases run under -m slow. nomad_ft with --init
-# is covered in the default run by the nomad_ft-scratch case (its train step and run), the dcling-init case (the
-# --init path) and tests/test_methods.py::test_nomad_ft_init_starts_from_the_given_nomad_and_trains_all_of_it.
-DEFAULT_CASES = {("nomad_ft", False), ("dcling", True)}
+# Each case compiles its method's train step, or traces it again (30-70 s on 2 cores). The default run keeps D-CLING
+# with --init, which takes the fit loop through every stage; the other cases run under -m slow. What nomad_ft adds
+# is covered in the default run apart: its train step by tests/training/test_steps.py, `Method.init` without a NoMaD
+# (on a toy model) and with one by tests/test_methods.py, and the distance head's biases by the test below.
+DEFAULT_CASES = {("dcling", True)}
 CASES = [
     pytest.param(method, with_init, id=f"{method}-{'init' if with_init else 'scratch'}",
                  marks=() if (method, with_init) in DEFAULT_CASES else pytest.mark.slow)
@@ -71,6 +75,19 @@ def test_two_step_run_of_every_method(method, with_init, tiny_data, tiny_nomad_m
             np.testing.assert_allclose(bias, 10.0 if name == "network_4/bias" else 3.0, atol=3 * LR)
 
 
+def test_dist_head_init_sets_the_distance_heads_biases_and_nothing_else():
+    params = get_method("nomad_ft").random_params(TINY, seed=0)
+    initialised = init_distance_head(params, (), DistHeadInit(hidden_bias=3.0, output_bias=10.0))
+    before, after = flatten(params), flatten(initialised)
+    assert after.keys() == before.keys()
+    changed = {k: v for k, v in after.items() if not np.array_equal(v, before[k])}
+    expected = {"network_0/bias": 3.0, "network_2/bias": 3.0, "network_4/bias": 10.0}  # the last layer: the output
+    assert sorted(changed) == [f"dist_pred_net/{name}" for name in expected]
+    for name, value in expected.items():
+        bias = changed[f"dist_pred_net/{name}"]
+        assert bias.dtype == np.float32 and np.all(bias == value), name
+
+
 def _one_error_line(capsys) -> str:
     """The error line (after any progress bars), and no traceback."""
     err = capsys.readouterr().err
@@ -98,13 +115,14 @@ def test_a_first_start_in_another_runs_workdir_refuses_and_keeps_its_config(tiny
     assert sorted(p.name for p in workdir.iterdir()) == ["config.yaml"]
 
 
-def test_a_workdir_whose_checkpoints_all_fail_is_a_user_error(tiny_data, tmp_path, capsys):
+def test_a_workdir_whose_checkpoints_all_fail_is_a_user_error(tiny_data, tiny_nomad_model, tmp_path, capsys):
     from dcling_jax.training.checkpoint import Checkpointer
 
     workdir = tmp_path / "run"
-    with Checkpointer(workdir / "checkpoints", 1, 1, {"method": "nomad_ft"}) as other_run:
+    with Checkpointer(workdir / "checkpoints", 1, 1, {"method": "dcling"}) as other_run:
         other_run.save(1, {"weights": np.zeros(3, np.float32)}, {})
-    assert run_in_process(train_args("nomad_ft", workdir, tiny_data, *TWO_STEPS)) == 2
+    # dcling with --init: the initialisation program of the dcling-init case above, compiled once for both
+    assert run_in_process(train_args("dcling", workdir, tiny_data, *TWO_STEPS, init=tiny_nomad_model)) == 2
     assert "no checkpoint in" in _one_error_line(capsys)
     assert (workdir / "checkpoints" / "1").is_dir() and not (workdir / "checkpoints" / "damaged").exists()
 
