@@ -10,8 +10,8 @@ import pytest
 from dcling_jax.methods import get_method
 from dcling_jax.models.store import load_model
 from dcling_jax.training.config import DistHeadInit
-from dcling_jax.training.fit import init_distance_head
 from dcling_jax.training.events import read_events
+from dcling_jax.training.fit import init_distance_head
 from tests.helpers.tiny import TINY
 from tests.helpers.train_runs import (
     QUIET,
