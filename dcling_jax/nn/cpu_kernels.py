@@ -1,5 +1,5 @@
-"""Convolution and normalisation kernels for XLA's CPU backend, each with a hand-written VJP (the stems' dense
-convolution, a matrix product, keeps plain autodiff).
+"""Convolution and normalisation kernels for XLA's CPU backend, each with a hand-written VJP (the stems' windows
+for a dense convolution as a matrix product keep plain autodiff).
 
 XLA's CPU depthwise convolution runs as a naive grouped convolution, and the gradients it derives for
 shifted-slice code and for GroupNorm are chains of pads and scattered reductions. The kernels here
@@ -38,20 +38,18 @@ def _output_hw(padded_hw: tuple[int, int], kernel_hw: tuple[int, int], stride: i
     return tuple((p - k) // stride + 1 for p, k in zip(padded_hw, kernel_hw))
 
 
-def conv2d_as_matmul(x: jax.Array, kernel: jax.Array, stride: int, padding: Padding2D) -> jax.Array:
-    """Dense convolution, kernel (kh, kw, Cin, Cout), as the kh * kw strided windows concatenated on channels and
-    one matrix product (plain autodiff).
+def conv2d_patches(x: jax.Array, kernel_hw: tuple[int, int], stride: int, padding: Padding2D) -> jax.Array:
+    """The kh * kw strided windows of a dense convolution concatenated on channels: (N, H', W', kh * kw * Cin),
+    which times the kernel reshaped to (kh * kw * Cin, Cout) is the convolution (`ops.conv2d`; plain autodiff).
 
     The dense k x k convolutions here are the networks' stems (3 to 21 input channels): XLA's CPU convolution
     computes their kernel gradient, a reduction over every output pixel into k * k * Cin * Cout numbers, at a
     small fraction of the speed of the same sum as one matrix product.
     """
-    kh, kw, cin, cout = kernel.shape
+    kh, kw = kernel_hw
     xp = _pad_hw(x, padding)
-    out_h, out_w = _output_hw(xp.shape[1:3], (kh, kw), stride)
-    patches = jnp.concatenate([_window(xp, i, j, stride, out_h, out_w) for i in range(kh) for j in range(kw)], axis=-1)
-    flat = patches.reshape(-1, kh * kw * cin) @ kernel.reshape(kh * kw * cin, cout)
-    return flat.reshape(*patches.shape[:-1], cout)
+    out_h, out_w = _output_hw(xp.shape[1:3], kernel_hw, stride)
+    return jnp.concatenate([_window(xp, i, j, stride, out_h, out_w) for i in range(kh) for j in range(kw)], axis=-1)
 
 
 def _depthwise_forward(x, kernel, stride, padding):

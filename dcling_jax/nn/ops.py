@@ -49,7 +49,9 @@ def _use_cpu_kernels() -> bool:
 def conv2d(x: jax.Array, kernel: jax.Array, stride: int, padding: Padding) -> jax.Array:
     """Dense 2-D convolution. x (N, H, W, Cin), kernel (kh, kw, Cin, Cout) -> (N, H', W', Cout)."""
     if _use_cpu_kernels():
-        return cpu_kernels.conv2d_as_matmul(x, kernel, stride, tuple(map(tuple, padding)))
+        kh, kw, cin, cout = kernel.shape
+        patches = cpu_kernels.conv2d_patches(x, (kh, kw), stride, tuple(map(tuple, padding)))
+        return pointwise(patches, kernel.reshape(kh * kw * cin, cout))
     return lax.conv_general_dilated(
         x, kernel, (stride, stride), padding, dimension_numbers=("NHWC", "HWIO", "NHWC")
     )
