@@ -103,6 +103,7 @@ class NoMaD(nn.Module):
             input_dim=2,
             down_dims=c.down_dims,
             diffusion_step_embed_dim=c.diffusion_step_embed_dim,
+            num_timesteps=c.num_diffusion_iters,
         )
         self.dist_pred_net = DistanceHead()
 

@@ -1,7 +1,7 @@
 """ConditionalUnet1D as diffusion_policy builds it for NoMaD (FiLM bias only, no local conditioning).
 
 Shapes: sample (B, T, input_dim) noisy actions (T = 8 waypoints for NoMaD), timestep () or (B,) integer
-diffusion steps, global_cond (B, global_cond_dim) -> noise prediction (B, T, input_dim).
+diffusion steps in [0, num_timesteps), global_cond (B, global_cond_dim) -> noise prediction (B, T, input_dim).
 
 Structure (reference quirks kept): the step embedding is sinusoidal with the divisor half - 1 and all sines
 before all cosines; Downsample1d is a stride-2 k3 conv with padding 1; every up level upsamples with a
@@ -48,21 +48,22 @@ class Conv1dBlock(nn.Module):
 
 class FiLMBias(nn.Module):
     """The reference's cond_encoder (Mish, then Linear on [step embedding, global condition]) with its kernel
-    applied to the two parts separately: step (1 or B, ds), global_cond (B, dg) -> (B, features).
+    applied to the two parts separately: step_table (num_timesteps, ds) the step embedding of every timestep,
+    timestep (1 or B,) int, global_cond (B, dg) -> (1 or B, features) + (B, features).
 
     The parameters of `nn.Dense(features)` on the concatenation (the reference's checkpoints load unchanged) and
-    its value up to float32 rounding. Apart, the global part does not depend on the diffusion step, so under the
-    sampler's `lax.scan` XLA computes it once instead of at every step, and the step part is one row for the
-    whole batch when the timestep is a scalar (`ConditionalUnet1D`): Policy.sample 10 % faster (BENCHMARKS.md)."""
+    its value up to float32 rounding. Apart, neither part depends on the noisy sample, so under the sampler's
+    `lax.scan` XLA computes both once instead of at every step: the global part for the batch, the step part for
+    the whole table, of which each step takes its row (BENCHMARKS.md, "Inference")."""
 
     features: int
 
     @nn.compact
-    def __call__(self, step: jax.Array, global_cond: jax.Array) -> jax.Array:
-        ds = step.shape[-1]
+    def __call__(self, step_table: jax.Array, timestep: jax.Array, global_cond: jax.Array) -> jax.Array:
+        ds = step_table.shape[-1]
         kernel = self.param("kernel", DEFAULT_KERNEL_INIT, (ds + global_cond.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        return mish(step) @ kernel[:ds] + (mish(global_cond) @ kernel[ds:] + bias)
+        return (mish(step_table) @ kernel[:ds])[timestep] + (mish(global_cond) @ kernel[ds:] + bias)
 
 
 class ConditionalResidualBlock1D(nn.Module):
@@ -73,9 +74,9 @@ class ConditionalResidualBlock1D(nn.Module):
     n_groups: int = 8
 
     @nn.compact
-    def __call__(self, x: jax.Array, step: jax.Array, global_cond: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, step_table: jax.Array, timestep: jax.Array, global_cond: jax.Array) -> jax.Array:
         h = Conv1dBlock(self.features, self.kernel_size, self.n_groups, name="blocks_0")(x)
-        h = h + FiLMBias(self.features, name="cond_encoder_1")(step, global_cond)[:, None, :]
+        h = h + FiLMBias(self.features, name="cond_encoder_1")(step_table, timestep, global_cond)[:, None, :]
         h = Conv1dBlock(self.features, self.kernel_size, self.n_groups, name="blocks_1")(h)
         if x.shape[-1] != self.features:
             x = Conv1d(self.features, 1, name="residual_conv")(x)
@@ -107,13 +108,17 @@ def block_widths(down_dims: Sequence[int]) -> list[int]:
 
 
 class ConditionalUnet1D(nn.Module):
-    """The diffusion head: predicts the noise in a noisy action sequence."""
+    """The diffusion head: predicts the noise in a noisy action sequence.
+
+    The step encoder runs on every timestep of the schedule at once (a table of num_timesteps rows, which the
+    residual blocks index by `timestep`; the reference's per-row values up to float32 rounding)."""
 
     input_dim: int = 2
     down_dims: Sequence[int] = (64, 128, 256)
     diffusion_step_embed_dim: int = 256
     kernel_size: int = 3
     n_groups: int = 8
+    num_timesteps: int = 10
 
     @nn.compact
     def __call__(
@@ -125,16 +130,17 @@ class ConditionalUnet1D(nn.Module):
         return_block_outputs: bool = False,
     ):
         batch = sample.shape[0]
-        timestep = jnp.asarray(timestep).reshape(-1)  # a scalar step: one row of step embedding for the batch
-        step = sinusoidal_step_embedding(timestep, self.diffusion_step_embed_dim)
-        step = nn.Dense(self.diffusion_step_embed_dim * 4, name="diffusion_step_encoder_1")(step)
-        step = nn.Dense(self.diffusion_step_embed_dim, name="diffusion_step_encoder_3")(mish(step))
-        self.sow("intermediates", "time_emb", jnp.broadcast_to(step, (batch, step.shape[-1])))
+        timestep = jnp.asarray(timestep).reshape(-1)  # a scalar step: one row of step terms for the batch
+        table = sinusoidal_step_embedding(jnp.arange(self.num_timesteps), self.diffusion_step_embed_dim)
+        table = nn.Dense(self.diffusion_step_embed_dim * 4, name="diffusion_step_encoder_1")(table)
+        table = nn.Dense(self.diffusion_step_embed_dim, name="diffusion_step_encoder_3")(mish(table))
+        self.sow("intermediates", "time_emb", jnp.broadcast_to(table[timestep], (batch, table.shape[-1])))
 
         outputs = []
 
         def residual_block(name: str, features: int, x: jax.Array) -> jax.Array:
-            x = ConditionalResidualBlock1D(features, self.kernel_size, self.n_groups, name=name)(x, step, global_cond)
+            block = ConditionalResidualBlock1D(features, self.kernel_size, self.n_groups, name=name)
+            x = block(x, table, timestep, global_cond)
             outputs.append(x)
             if block_residuals is not None:
                 x = x + block_residuals[len(outputs) - 1]
