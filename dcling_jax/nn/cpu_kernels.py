@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from jax import lax
 
 Padding2D = tuple[tuple[int, int], tuple[int, int]]
+MAX_INTERLEAVED_TAPS = 4  # a strided depthwise input gradient's phases, up to 2x2 taps each, are interleaved fused
 
 
 def _window(xp: jax.Array, i: int, j: int, stride: int, out_h: int, out_w: int) -> jax.Array:
@@ -73,7 +74,10 @@ def _depthwise_input_grad(dy, kernel, stride, padding, in_hw):
 
     Row a = stride*m + r of the padded input receives dy[m - t] * kernel[r + stride*t] for every t, so
     each phase (r, q) is a stride-1 correlation of dy with the sub-kernel kernel[r::s, q::s]; the
-    phases are interleaved back and the padding is cropped.
+    phases are interleaved back and the padding is cropped. Interleaved by stacking, XLA fuses the phases'
+    sums and the interleaving into the gradient's consumer (the norm's backward); with more than
+    MAX_INTERLEAVED_TAPS taps a phase, that loop no longer vectorises, so those phases are written into
+    their strided places one after the other (BENCHMARKS.md, issue 16: EfficientNet's 5x5 stride-2 blocks).
     """
     kh, kw = kernel.shape[:2]
     n, out_h, out_w, c = dy.shape
@@ -98,6 +102,12 @@ def _depthwise_input_grad(dy, kernel, stride, padding, in_hw):
         phases.append(phase_row)
     if stride == 1:
         dxp = phases[0][0]
+    elif taps_h * taps_w > MAX_INTERLEAVED_TAPS:
+        dxp = jnp.zeros((n, rows, stride, cols, stride, c), dy.dtype)
+        for r in range(stride):
+            for q in range(stride):
+                dxp = dxp.at[:, :, r, :, q, :].set(phases[r][q])
+        dxp = dxp.reshape(n, rows * stride, cols * stride, c)
     else:
         dxp = jnp.stack([jnp.stack(row, axis=3) for row in phases], axis=2)
         dxp = dxp.reshape(n, rows * stride, cols * stride, c)
