@@ -16,8 +16,11 @@ are used, so one built for another torch will do):
 
 Every side is a worker process, all alive together (peak memory is each process's own `ru_maxrss`, compilation
 included); the parent asks them in turn, one at a time, so that one repeat of each case runs on each side before
-the next repeat starts (interleaved: a slow minute of the machine hits every side alike). Each side's first call
-of a case is reported apart (`first`: compilation for JAX, allocator warm-up for torch) and is not a repeat.
+the next repeat starts (interleaved: a slow minute of the machine hits every side alike). The public side goes first
+and ours follow in an order rotated at every repeat (`turn_order`), so that over a multiple of their number each of
+ours is asked right after the public side equally often: that turn pays for the public train step's memory churn
+(0.7 to 1.3 s more a step, in CPU time too; BENCHMARKS.md). Each side's first call of a case is reported apart
+(`first`: compilation for JAX, allocator warm-up for torch) and is not a repeat.
 
 NoMaD (96x96):
 - `train`: one optimiser step at batch `--batch`, random images and labels. The public side is the body of
@@ -292,6 +295,14 @@ def jax_worker(args, method_name: str) -> dict:
     return cases
 
 
+def turn_order(sides: list, repeat: int) -> list:
+    """The sides in the order asked at `repeat` (from 0): the first (the public one), then the others rotated left
+    by `repeat`."""
+    first, ours = sides[:1], sides[1:]
+    start = repeat % len(ours) if ours else 0
+    return first + ours[start:] + ours[:start]
+
+
 NOT_IN_PUBLIC = ("width_mult", "depth_mult", "diffusion_step_embed_dim")  # our configs' keys the public ones lack
 
 
@@ -385,7 +396,7 @@ def main() -> None:
         for w in sides:  # first calls: compilation / warm-up, not repeats
             results.setdefault((case, w.label), {"first": w.ask(case)["wall_s"], "wall": [], "cpu": []})
         for repeat in range(args.repeats):
-            for w in sides:
+            for w in turn_order(sides, repeat):
                 reply = w.ask(case)
                 results[case, w.label]["wall"].append(reply["wall_s"])
                 results[case, w.label]["cpu"].append(reply["cpu_s"])

@@ -48,3 +48,12 @@ def test_another_public_model_is_refused_naming_the_key(bench, tmp_path, model, 
     checkout = fake_checkout(tmp_path, model, **changes)
     with pytest.raises(SystemExit, match=next(iter(changes))):
         bench.check_same_model(str(checkout), model)
+
+
+def test_each_of_ours_follows_the_public_side_equally_often(bench):
+    sides = ["public", "nomad_ft", "dcling", "nomad_ef"]
+    orders = [bench.turn_order(sides, repeat) for repeat in range(6)]
+    assert orders[0] == sides and orders[1] == ["public", "dcling", "nomad_ef", "nomad_ft"]
+    assert all(sorted(order) == sorted(sides) and order[0] == "public" for order in orders)
+    assert sorted(order[1] for order in orders) == ["dcling", "dcling", "nomad_ef", "nomad_ef", "nomad_ft", "nomad_ft"]
+    assert bench.turn_order(["public"], 3) == ["public"]
