@@ -18,9 +18,9 @@ Every side is a worker process, all alive together (peak memory is each process'
 included); the parent asks them in turn, one at a time, so that one repeat of each case runs on each side before
 the next repeat starts (interleaved: a slow minute of the machine hits every side alike). The public side goes first
 and ours follow in an order rotated at every repeat (`turn_order`), so that over a multiple of their number each of
-ours is asked right after the public side equally often: that turn pays for the public train step's memory churn
-(0.7 to 1.3 s more a step, in CPU time too; BENCHMARKS.md). Each side's first call of a case is reported apart
-(`first`: compilation for JAX, allocator warm-up for torch) and is not a repeat.
+ours is asked right after the public side equally often: that turn is slower (0.7 to 1.3 s more a train step, in
+CPU time too, for a reason not found; BENCHMARKS.md). Each side's first call of a case is reported apart (`first`:
+compilation for JAX, allocator warm-up for torch) and is not a repeat.
 
 NoMaD (96x96):
 - `train`: one optimiser step at batch `--batch`, random images and labels. The public side is the body of

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from jax import lax
 
 Padding2D = tuple[tuple[int, int], tuple[int, int]]
-MAX_INTERLEAVED_TAPS = 4  # a strided depthwise input gradient's phases, up to 2x2 taps each, are interleaved fused
+MAX_INTERLEAVED_TAPS = 4  # taps a phase up to which a strided depthwise input gradient stacks its phases
 
 
 def _window(xp: jax.Array, i: int, j: int, stride: int, out_h: int, out_w: int) -> jax.Array:

@@ -54,7 +54,7 @@ class FiLMBias(nn.Module):
     The parameters of `nn.Dense(features)` on the concatenation (the reference's checkpoints load unchanged) and
     its value up to float32 rounding. Apart, neither part depends on the noisy sample, so under the sampler's
     `lax.scan` XLA computes both once instead of at every step: the global part for the batch, the step part for
-    the whole table, of which each step takes its row (BENCHMARKS.md, "Inference")."""
+    the whole table, of which each step takes its row (BENCHMARKS.md, "The step table")."""
 
     features: int
 
