@@ -102,14 +102,14 @@ def _depthwise_input_grad(dy, kernel, stride, padding, in_hw):
         phases.append(phase_row)
     if stride == 1:
         dxp = phases[0][0]
-    elif taps_h * taps_w > MAX_INTERLEAVED_TAPS:
-        dxp = jnp.zeros((n, rows, stride, cols, stride, c), dy.dtype)
-        for r in range(stride):
-            for q in range(stride):
-                dxp = dxp.at[:, :, r, :, q, :].set(phases[r][q])
-        dxp = dxp.reshape(n, rows * stride, cols * stride, c)
-    else:
-        dxp = jnp.stack([jnp.stack(row, axis=3) for row in phases], axis=2)
+    else:  # (n, rows, stride, cols, stride, c), then the phases' rows and columns interleaved
+        if taps_h * taps_w > MAX_INTERLEAVED_TAPS:
+            dxp = jnp.zeros((n, rows, stride, cols, stride, c), dy.dtype)
+            for r in range(stride):
+                for q in range(stride):
+                    dxp = dxp.at[:, :, r, :, q, :].set(phases[r][q])
+        else:
+            dxp = jnp.stack([jnp.stack(row, axis=3) for row in phases], axis=2)
         dxp = dxp.reshape(n, rows * stride, cols * stride, c)
     return dxp[:, top : top + in_hw[0], left : left + in_hw[1]]
 
