@@ -5,7 +5,8 @@ Each method runs in its own child process, so that its peak resident set size (`
 random draws in the shapes of `jax.eval_shape(model.init)` (the values do not change the cost, and drawing them
 needs no compilation); the batch is random uint8 images, depth in [0, 1], waypoints and labels. The optimiser is
 AdamW at a constant learning rate. Times are wall-clock seconds on whatever devices JAX uses (here, the CPU);
-compile time is `lower(...).compile()` of the whole jitted train step; flops are XLA's cost analysis of it.
+compile time is `compile_train_step` (the train step's two programs, lowered and compiled); flops are XLA's cost
+analysis of the two.
 
     python experiments/bench_train.py [--methods nomad_ft nomad_ef dcling] [--batch 32] [--steps 3]
         [--warmup 1] [--width-mult 1.0] [--image-size 96]
@@ -57,15 +58,15 @@ def bench_one(name: str, batch: int, steps: int, warmup: int, width_mult: float,
     data = jax.device_put(random_batch(config, batch, seed=1))
 
     start = time.perf_counter()
-    train_step = steps_fn.train_step.lower(frozen, state, data).compile()
+    programs = steps_fn.compile_train_step(frozen, state, data)
     compile_s = time.perf_counter() - start
-    cost = train_step.cost_analysis()
-    flops = float((cost[0] if isinstance(cost, list) else cost).get("flops", float("nan")))
+    costs = [program.cost_analysis() for program in programs]
+    flops = sum(float((cost[0] if isinstance(cost, list) else cost).get("flops", float("nan"))) for cost in costs)
 
     times, faults, system_s = [], [], []
     for _ in range(warmup + steps):
         before, start = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-        state, metrics = train_step(frozen, state, data)
+        state, metrics = steps_fn.train_step(frozen, state, data)
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - start)
         after = resource.getrusage(resource.RUSAGE_SELF)

@@ -1,9 +1,9 @@
 """The jitted train and eval steps on a tiny NoMaD (nomad_ft): learning, every parameter updated, a
-deterministic eval step, and donated state buffers.
+deterministic eval step, donated state buffers, and the train step's two programs compiled ahead.
 
 One `make_steps` (AdamW at a constant LR 1e-3, no weight decay, so that a parameter moves only if its gradient
 is non-zero; goals always visible, so the goal encoder is in every loss) serves every test here, so the train
-and eval steps compile once for the module. Parameters are random draws in the shapes of `jax.eval_shape(init)`.
+and eval steps compile once for the module; the last test builds its own, to see what compiles. Parameters are random draws in the shapes of `jax.eval_shape(init)`.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from flax import traverse_util
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.diffusion import ddpm_schedule
 from dcling_jax.methods import get_method
+from dcling_jax.training.distributed import DataParallel
 from dcling_jax.training.loss import LossConfig
 from dcling_jax.training.optim import adamw
 from dcling_jax.training.state import TrainState
@@ -91,3 +92,33 @@ def test_donated_state_is_consumed_and_repeated_calls_continue(setup):
     with pytest.raises(ValueError, match="deleted or donated"):
         steps.train_step(frozen, old, batch)
     assert np.isfinite(float(steps.eval_step(frozen, state.trainable, {}, batch, jax.random.key(0))["loss"]))
+
+
+COMPILATIONS: list[float] = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda event, seconds, **_: COMPILATIONS.append(seconds) if event == "/jax/core/compile/backend_compile_duration" else None
+)
+
+
+@pytest.mark.parametrize("placement", ["plain", pytest.param("mesh", marks=pytest.mark.slow)])  # mesh: 40 s, new programs
+def test_compile_train_step_leaves_nothing_to_compile(setup, placement):
+    """After `compile_train_step` (plain arrays, as the scripts pass them, or placed on the data-parallel mesh,
+    as `fit` places them) the step finds both its programs compiled, and computes what the step compiled on
+    its own computes."""
+    module_steps, tx, frozen, trainable, batch = setup
+    expected, expected_metrics = module_steps.train_step(frozen, TrainState.create(trainable, tx, seed=6), batch)
+    steps = make_steps(METHOD, TINY, tx, ddpm_schedule(TINY.num_diffusion_iters), NOMAD_ACTION_STATS,
+                       LossConfig(goal_mask_prob=0.0))  # new jitted functions: nothing compiled yet
+    state = TrainState.create(trainable, tx, seed=6)
+    if placement == "mesh":
+        parallel = DataParallel.over_all_devices()
+        state, frozen, batch = parallel.replicate(state), parallel.replicate(frozen), parallel.shard_batch(batch)
+    start = len(COMPILATIONS)  # (the event counts programs read from the persistent cache as well)
+    steps.compile_train_step(frozen, state, batch)
+    assert len(COMPILATIONS) - start == 2
+    start = len(COMPILATIONS)
+    state, metrics = steps.train_step(frozen, state, batch)
+    assert len(COMPILATIONS) == start, "train_step compiled again after compile_train_step"
+    np.testing.assert_allclose(float(metrics["loss"]), float(expected_metrics["loss"]), rtol=1e-6)
+    for got, want in zip(jax.tree.leaves(state.trainable), jax.tree.leaves(expected.trainable)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-7)
