@@ -8,8 +8,8 @@ buffers are donated. The step's randomness is `state.step_key()`.
 
 It runs as two compiled programs, `gradient_step` (the loss and its gradients) and `update_step` (the optimiser,
 the EMA and the gradient norm), because XLA compiles the two apart in less time than the one program that holds
-both (NoMaD's full-size step: 58 s of compilation against 50 s, at the same step time and peak memory;
-BENCHMARKS.md, "The train step as two programs").
+both (NoMaD's full-size step: 50 s of compilation instead of 58 s, the same step time, a little less peak
+memory; BENCHMARKS.md, "The train step as two programs").
 
 `eval_step(frozen, ema, batch_stats, batch, key)`: the loss of the EMA parameters in inference mode.
 """
