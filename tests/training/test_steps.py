@@ -100,7 +100,8 @@ jax.monitoring.register_event_duration_secs_listener(
 )
 
 
-@pytest.mark.parametrize("placement", ["plain", pytest.param("mesh", marks=pytest.mark.slow)])  # mesh: 40 s, new programs
+@pytest.mark.slow  # new programs to compile: 10-40 s a case, and the default run is at its 8 minutes
+@pytest.mark.parametrize("placement", ["plain", "mesh"])
 def test_compile_train_step_leaves_nothing_to_compile(setup, placement):
     """After `compile_train_step` (plain arrays, as the scripts pass them, or placed on the data-parallel mesh,
     as `fit` places them) the step finds both its programs compiled, and computes what the step compiled on
