@@ -40,15 +40,15 @@ def scalars(method: Method) -> tuple[str, ...]:
 
 @dataclasses.dataclass(frozen=True)
 class StepFunctions:
-    gradient_step: Callable  # (frozen, state, batch) -> (grads, aux): the loss terms and the new batch statistics
+    gradient_step: Callable  # (frozen, state, batch) -> (grads, loss terms, new batch statistics)
     update_step: Callable  # (state, grads, batch_stats) -> (new state, {"grad_norm"[, "lr"]}); donates the state
     eval_step: Callable
 
     def train_step(self, frozen, state: TrainState, batch) -> tuple[TrainState, dict]:
         """One optimiser step -> (new state, metrics: the loss terms, grad_norm and, with a schedule, lr)."""
-        grads, aux = self.gradient_step(frozen, state, batch)
-        state, metrics = self.update_step(state, grads, aux.pop("batch_stats"))
-        return state, {**aux, **metrics}
+        grads, losses, batch_stats = self.gradient_step(frozen, state, batch)
+        state, metrics = self.update_step(state, grads, batch_stats)
+        return state, {**losses, **metrics}
 
     def compile_train_step(self, frozen, state: TrainState, batch) -> tuple:
         """Compile the train step's two programs for these inputs, as its first call would (so that call then
@@ -89,7 +89,7 @@ def make_steps(
     def gradient_step(frozen, state: TrainState, batch):
         grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
         (_, aux), grads = grad_fn(state.trainable, frozen, state.batch_stats, batch, state.step_key(), True)
-        return grads, {**{k: aux[k] for k in names}, "batch_stats": aux["batch_stats"]}
+        return grads, {k: aux[k] for k in names}, aux["batch_stats"]
 
     def update_step(state: TrainState, grads, batch_stats):
         updates, opt_state = tx.update(grads, state.opt_state, state.trainable)

@@ -3,7 +3,8 @@ deterministic eval step, donated state buffers, and the train step's two program
 
 One `make_steps` (AdamW at a constant LR 1e-3, no weight decay, so that a parameter moves only if its gradient
 is non-zero; goals always visible, so the goal encoder is in every loss) serves every test here, so the train
-and eval steps compile once for the module; the last test builds its own, to see what compiles. Parameters are random draws in the shapes of `jax.eval_shape(init)`.
+and eval steps compile once for the module; the last test builds its own, to see what compiles. Parameters
+are random draws in the shapes of `jax.eval_shape(init)`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from flax import traverse_util
 
 from dcling_jax.actions import NOMAD_ACTION_STATS
 from dcling_jax.diffusion import ddpm_schedule
+from dcling_jax.host_memory import COMPILE_EVENT
 from dcling_jax.methods import get_method
 from dcling_jax.training.distributed import DataParallel
 from dcling_jax.training.loss import LossConfig
@@ -96,7 +98,7 @@ def test_donated_state_is_consumed_and_repeated_calls_continue(setup):
 
 COMPILATIONS: list[float] = []
 jax.monitoring.register_event_duration_secs_listener(
-    lambda event, seconds, **_: COMPILATIONS.append(seconds) if event == "/jax/core/compile/backend_compile_duration" else None
+    lambda event, seconds, **_: COMPILATIONS.append(seconds) if event == COMPILE_EVENT else None
 )
 
 
